@@ -1,0 +1,13 @@
+//! Compiles `protos/crt/v1/*.proto` into Rust with prost. protox parses the schema in pure Rust,
+//! so no system `protoc` is needed.
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let protos = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../protos");
+    let schema = protos.join("crt/v1/messages.proto");
+    println!("cargo:rerun-if-changed={}", schema.display());
+
+    let descriptors = protox::compile([&schema], [&protos])?;
+    prost_build::Config::new().compile_fds(descriptors)?;
+    Ok(())
+}

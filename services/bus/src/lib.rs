@@ -1,0 +1,28 @@
+//! The bus every pipeline node stands on.
+//!
+//! The pipeline is a chain of Zenoh publishers and subscribers:
+//! `robot/cam/raw` → corrupt-node → `robot/cam/corrupted` → crt-node → `robot/cam/restored` →
+//! VLA node → `robot/action` → sim bridge. This crate holds what they share:
+//!
+//! - [`wire`]: the protobuf types generated from `protos/crt/v1/messages.proto`, and the clock
+//!   the hops are stamped with;
+//! - [`keys`]: the key expressions;
+//! - [`config`]: how a node opens its session (embedded loopback peer by default);
+//! - [`validate`]: decoding with limits, so a hostile payload is a counted rejection, not a crash;
+//! - [`subscriber`]: a latest-only subscriber (sensor-data semantics: keep the newest, count drops);
+//! - [`publisher`]: a publisher that appends this node's hop before it sends;
+//! - [`shutdown`] and [`logging`]: SIGINT/SIGTERM handling and `tracing` set-up.
+
+pub mod config;
+pub mod keys;
+pub mod logging;
+pub mod publisher;
+pub mod shutdown;
+pub mod subscriber;
+pub mod validate;
+pub mod wire;
+
+pub use config::BusArgs;
+pub use publisher::HopPublisher;
+pub use subscriber::{LatestSubscriber, Received, SubscriberStats};
+pub use validate::{Limits, Rejection, WireMessage};

@@ -1,0 +1,201 @@
+//! The bus end to end: real Zenoh sessions on a loopback port, in one process.
+
+use std::time::Duration;
+
+use crt_bus::wire::{Encoding, Frame, Image};
+use crt_bus::{BusArgs, HopPublisher, LatestSubscriber, Limits};
+use prost::Message;
+
+const TIMEOUT: Duration = Duration::from_secs(10);
+
+/// A port nobody listens on right now, so parallel tests never share a rendezvous.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn frame(step: u64, side: u32) -> Frame {
+    Frame {
+        episode: 3,
+        step,
+        seed: 42,
+        images: vec![Image {
+            camera: "corner2".into(),
+            width: side,
+            height: side,
+            encoding: Encoding::Rgb8 as i32,
+            data: (0..side * side * 3).map(|i| (i % 251) as u8).collect(),
+        }],
+        state: vec![0.5, -0.25, 1.0],
+        instruction: "reach the goal".into(),
+        task: "metaworld/reach-v3".into(),
+        ..Frame::default()
+    }
+}
+
+struct Pair {
+    _publisher_session: zenoh::Session,
+    _subscriber_session: zenoh::Session,
+    publisher: HopPublisher,
+    subscriber: LatestSubscriber<Frame>,
+}
+
+async fn pair(key: &str) -> Pair {
+    crt_bus::logging::init();
+    let bus = BusArgs::loopback(free_port());
+    let subscriber_session = bus.open().await.unwrap();
+    let publisher_session = bus.open().await.unwrap();
+    let subscriber =
+        LatestSubscriber::<Frame>::declare(&subscriber_session, key, Limits::default())
+            .await
+            .unwrap();
+    let publisher = HopPublisher::declare(&publisher_session, key, "test-source")
+        .await
+        .unwrap();
+    assert!(
+        publisher.wait_for_subscriber(TIMEOUT).await.unwrap(),
+        "the two loopback sessions never found each other"
+    );
+    Pair {
+        _publisher_session: publisher_session,
+        _subscriber_session: subscriber_session,
+        publisher,
+        subscriber,
+    }
+}
+
+async fn recv(subscriber: &LatestSubscriber<Frame>) -> crt_bus::Received<Frame> {
+    tokio::time::timeout(TIMEOUT, subscriber.recv())
+        .await
+        .expect("no frame arrived in time")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frame_crosses_two_sessions_with_its_hop() {
+    let pair = pair("test/frames").await;
+    let mut sent = frame(7, 16);
+    let before = crt_bus::wire::now_unix_ns();
+    pair.publisher.publish(&mut sent, before).await.unwrap();
+
+    let received = recv(&pair.subscriber).await;
+    let got = &received.message;
+    assert_eq!((got.episode, got.step, got.seed), (3, 7, 42));
+    assert_eq!(got.images, sent.images);
+    assert_eq!(got.state, vec![0.5, -0.25, 1.0]);
+    assert_eq!(got.instruction, "reach the goal");
+    assert_eq!(got.hops.len(), 1);
+    let hop = &got.hops[0];
+    assert_eq!(hop.node, "test-source");
+    assert_eq!(hop.recv_unix_ns, before);
+    assert!(hop.send_unix_ns >= before);
+    assert!(received.recv_unix_ns >= hop.send_unix_ns);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_payloads_are_counted_and_the_next_good_frame_arrives() {
+    let pair = pair("test/hostile").await;
+    let stats = pair.subscriber.stats();
+
+    let truncated = {
+        let bytes = frame(1, 8).encode_to_vec();
+        bytes[..bytes.len() - 10].to_vec()
+    };
+    let lying = Frame {
+        images: vec![Image {
+            camera: "corner2".into(),
+            width: 100_000,
+            height: 100_000,
+            encoding: Encoding::Rgb8 as i32,
+            data: vec![0; 12],
+        }],
+        ..Frame::default()
+    }
+    .encode_to_vec();
+    let hostile = [
+        b"definitely not protobuf \xff\xff".to_vec(),
+        truncated,
+        lying,
+    ];
+
+    // One at a time, each consumed before the next, so the latest-only slot drops none.
+    for payload in hostile {
+        let rejected = stats.snapshot().rejected;
+        pair.publisher.publish_raw(payload).await.unwrap();
+        let deadline = tokio::time::Instant::now() + TIMEOUT;
+        let waiting = tokio::time::timeout(Duration::from_millis(300), pair.subscriber.recv());
+        assert!(
+            waiting.await.is_err(),
+            "a hostile payload was delivered as a frame"
+        );
+        while stats.snapshot().rejected == rejected {
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "payload never counted"
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    pair.publisher.publish(&mut frame(2, 8), 0).await.unwrap();
+    assert_eq!(recv(&pair.subscriber).await.message.step, 2);
+
+    let snapshot = stats.snapshot();
+    assert_eq!(snapshot.rejected, 3);
+    assert_eq!(snapshot.accepted, 1);
+    assert_eq!(snapshot.dropped, 0);
+    assert_eq!(snapshot.rejected_by_kind.get("malformed"), Some(&2));
+    assert_eq!(snapshot.rejected_by_kind.get("bad_dimensions"), Some(&1));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_consumer_gets_the_newest_frame_and_the_rest_are_counted_dropped() {
+    let pair = pair("test/burst").await;
+    let stats = pair.subscriber.stats();
+    const BURST: u64 = 20;
+    for step in 0..BURST {
+        pair.publisher
+            .publish(&mut frame(step, 8), 0)
+            .await
+            .unwrap();
+    }
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    while stats.snapshot().arrived < BURST {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "burst never fully arrived"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(recv(&pair.subscriber).await.message.step, BURST - 1);
+    let snapshot = stats.snapshot();
+    assert_eq!(snapshot.accepted, 1);
+    assert_eq!(snapshot.dropped, BURST - 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_peers_mesh_through_the_rendezvous_and_survive_its_holder_leaving() {
+    crt_bus::logging::init();
+    let bus = BusArgs::loopback(free_port());
+    // The first session takes the rendezvous port; the other two meet through it.
+    let holder = bus.open().await.unwrap();
+    let source_session = bus.open().await.unwrap();
+    let sink_session = bus.open().await.unwrap();
+    let subscriber =
+        LatestSubscriber::<Frame>::declare(&sink_session, "test/mesh", Limits::default())
+            .await
+            .unwrap();
+    let publisher = HopPublisher::declare(&source_session, "test/mesh", "source")
+        .await
+        .unwrap();
+    assert!(publisher.wait_for_subscriber(TIMEOUT).await.unwrap());
+
+    // Gossip gave source and sink a direct link, so the holder can go.
+    holder.close().await.unwrap();
+    drop(holder);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    publisher.publish(&mut frame(5, 4), 0).await.unwrap();
+    assert_eq!(recv(&subscriber).await.message.step, 5);
+}
