@@ -1,0 +1,8 @@
+"""Key expressions of the pipeline; mirrors ``services/bus/src/keys.rs``."""
+
+CAM_RAW = "robot/cam/raw"
+CAM_CORRUPTED = "robot/cam/corrupted"
+CAM_RESTORED = "robot/cam/restored"
+ACTION = "robot/action"
+CONFIG_ALL = "robot/config/**"
+CONFIG_CORRUPT = "robot/config/corrupt"

@@ -1,0 +1,35 @@
+"""Wire types generated from ``protos/crt/v1/messages.proto`` by ``make protos``.
+
+The generated module is a build product (git-ignored), so a checkout that skipped the build step
+gets a message that says what to run instead of a bare ImportError.
+"""
+
+try:
+    from crt_bridge.wire import messages_pb2 as pb
+except ImportError as err:  # pragma: no cover - exercised only on a broken install
+    raise ImportError("crt_bridge.wire.messages_pb2 is missing: generate it from protos/ with `make protos`") from err
+
+Action = pb.Action
+CorruptionConfig = pb.CorruptionConfig
+CorruptionRecord = pb.CorruptionRecord
+Encoding = pb.Encoding
+Frame = pb.Frame
+Hop = pb.Hop
+Image = pb.Image
+RestorationRecord = pb.RestorationRecord
+RestorationStatus = pb.RestorationStatus
+ENCODING_RGB8 = pb.ENCODING_RGB8
+
+__all__ = [
+    "Action",
+    "CorruptionConfig",
+    "CorruptionRecord",
+    "ENCODING_RGB8",
+    "Encoding",
+    "Frame",
+    "Hop",
+    "Image",
+    "RestorationRecord",
+    "RestorationStatus",
+    "pb",
+]

@@ -1,0 +1,124 @@
+"""Python and Rust nodes on one loopback bus: frames cross in both directions, whole."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+
+from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
+from crt_bridge.probe import frame_summary, synthetic_frame
+
+
+def wait_for_line(stream, needle: str, process) -> None:
+    for line in stream:
+        if needle in line:
+            return
+    raise AssertionError(f"process exited ({process.poll()}) before printing {needle!r}")
+
+
+def test_a_python_frame_is_decoded_by_a_rust_subscriber(port, rust_bin, spawn):
+    tap = spawn(
+        rust_bin("crt-tap"), "--key", "test/xlang", "--count", "2", "--timeout-s", "20", "--zenoh-port", str(port)
+    )
+    wait_for_line(tap.stderr, "subscribed", tap)
+
+    session = open_session(port=port)
+    try:
+        publisher = HopPublisher(session, "test/xlang", "py-source")
+        assert publisher.wait_for_subscriber(10), "crt-tap never matched"
+        sent = [synthetic_frame(step, 32, 24, ["agentview", "wrist"], episode=5) for step in range(2)]
+        for frame in sent:
+            publisher.publish(frame, now_unix_ns())
+            # crt-tap keeps the latest only: give it time to take each one.
+            tap_line = json.loads(tap.stdout.readline())
+            expected = frame_summary("test/xlang", frame, tap_line["recv_unix_ns"])
+            assert tap_line == expected
+            assert tap_line["hops"][-1]["node"] == "py-source"
+    finally:
+        session.close()
+    assert tap.wait(timeout=20) == 0, tap.stderr.read()
+
+
+def test_a_rust_frame_is_decoded_by_a_python_subscriber(port, rust_bin, spawn):
+    session = open_session(port=port)
+    try:
+        subscriber = LatestSubscriber.frames(session, "test/xlang-back")
+        probe = spawn(
+            rust_bin("crt-probe"),
+            "--key",
+            "test/xlang-back",
+            "--count",
+            "3",
+            "--width",
+            "40",
+            "--height",
+            "30",
+            "--cameras",
+            "corner2,wrist",
+            "--period-ms",
+            "300",
+            "--zenoh-port",
+            str(port),
+        )
+        steps = []
+        for _ in range(3):
+            received = subscriber.recv(timeout=20)
+            assert received is not None, (
+                f"no frame from crt-probe: {probe.stderr.read() if probe.poll() is not None else ''}"
+            )
+            frame = received.message
+            # The Rust probe and the Python probe draw the same gradient, byte for byte.
+            twin = synthetic_frame(frame.step, 40, 30, ["corner2", "wrist"])
+            assert [hashlib.sha256(i.data).digest() for i in frame.images] == [
+                hashlib.sha256(i.data).digest() for i in twin.images
+            ]
+            assert [hop.node for hop in frame.hops] == ["crt-probe"]
+            assert frame.hops[0].send_unix_ns <= received.recv_unix_ns
+            steps.append(frame.step)
+        assert steps == [0, 1, 2]
+        assert subscriber.stats.rejected == 0
+    finally:
+        session.close()
+    assert probe.wait(timeout=20) == 0, probe.stderr.read()
+
+
+def test_the_rust_tap_survives_hostile_payloads_from_python(port, rust_bin, spawn):
+    tap = spawn(
+        rust_bin("crt-tap"),
+        "--key",
+        "test/xlang-hostile",
+        "--count",
+        "1",
+        "--timeout-s",
+        "20",
+        "--zenoh-port",
+        str(port),
+    )
+    wait_for_line(tap.stderr, "subscribed", tap)
+    session = open_session(port=port)
+    try:
+        publisher = HopPublisher(session, "test/xlang-hostile", "py-hostile")
+        assert publisher.wait_for_subscriber(10)
+        lying = synthetic_frame(0, 4, 4, ["corner2"])
+        lying.images[0].width = 100_000
+        lying.images[0].height = 100_000
+        for payload in (
+            b"not protobuf \xff\xff",
+            synthetic_frame(0, 8, 8, ["c"]).SerializeToString()[:-9],
+            lying.SerializeToString(),
+        ):
+            publisher.publish_raw(payload)
+            # One at a time, so each is decoded (and rejected) rather than replaced unseen.
+            time.sleep(0.3)
+        good = synthetic_frame(9, 8, 8, ["corner2"])
+        publisher.publish(good, now_unix_ns())
+        line = json.loads(tap.stdout.readline())
+        assert line["step"] == 9
+    finally:
+        session.close()
+    assert tap.wait(timeout=20) == 0
+    stats = tap.stderr.read()
+    assert "rejected: 3" in stats, stats
+    print(stats, file=sys.stderr)
