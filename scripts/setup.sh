@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Installs everything the pipeline needs on a fresh Debian machine, then builds it.
+# Idempotent: a second run only checks. Needs only the package registries (apt, PyPI, crates.io).
+#
+#   scripts/setup.sh            # system packages, .venv, generated protos, Rust build
+#   CRT_SKIP_APT=1 scripts/setup.sh   # when the system packages are managed elsewhere
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON=${PYTHON:-python3}
+VENV=${VENV:-.venv}
+
+# --- system packages -------------------------------------------------------------------------
+# EGL/OSMesa: headless MuJoCo rendering for the simulator bridges.
+APT_PACKAGES=(libegl1 libegl-mesa0 libgbm1 libgl1-mesa-dri libopengl0 libosmesa6)
+if [[ -z "${CRT_SKIP_APT:-}" ]]; then
+  missing=()
+  for package in "${APT_PACKAGES[@]}"; do
+    dpkg -s "$package" >/dev/null 2>&1 || missing+=("$package")
+  done
+  if ((${#missing[@]})); then
+    echo "setup: installing ${missing[*]}"
+    SUDO=""; [[ $(id -u) -ne 0 ]] && SUDO=sudo
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+  fi
+fi
+
+# --- Python ------------------------------------------------------------------------------------
+if [[ ! -x "$VENV/bin/python" ]]; then
+  echo "setup: creating $VENV"
+  "$PYTHON" -m venv "$VENV"
+fi
+"$VENV/bin/pip" install -q --upgrade pip
+"$VENV/bin/pip" install -q -e "sim-bridge[dev]"
+
+# --- generated code ----------------------------------------------------------------------------
+scripts/gen-protos.sh "$VENV/bin/python"
+
+# --- Rust --------------------------------------------------------------------------------------
+# One debug build of everything, tests included, so `make test` compiles nothing new.
+cargo build --workspace --all-targets --locked
+echo "setup: done"
