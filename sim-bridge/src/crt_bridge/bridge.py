@@ -1,0 +1,182 @@
+"""The simulator bridge loop: frames out on ``robot/cam/raw``, actions in on ``robot/action``.
+
+Simulator-agnostic: it drives any :class:`~crt_bridge.sim.Simulator`.
+
+- **Lockstep** (default, for evaluation): publish step ``t``, wait up to ``action_timeout_s`` for
+  the Action with this episode and step ``t``, apply it, publish ``t + 1``. Actions for other
+  steps are discarded and counted (``stale_actions``). A missing action is counted in
+  ``timeouts``; then the episode either ends (``on_timeout="end"``) or goes on with the zero
+  action (``on_timeout="continue"``, the default). Nothing waits forever.
+- **Real time**: publish at ``rate_hz`` whether or not actions come; each tick applies the newest
+  action received since the last tick (zero when none came, counted in ``timeouts``).
+
+Episodes end on success, on the simulator's time limit, or at ``max_steps``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns
+from crt_bridge.frames import build_frame
+from crt_bridge.sim import Observation, Simulator
+
+log = logging.getLogger(__name__)
+
+NODE = "sim-bridge"
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    mode: str = "lockstep"
+    action_timeout_s: float = 5.0
+    on_timeout: str = "continue"
+    rate_hz: float = 20.0
+    max_steps: int | None = None
+    end_on_success: bool = True
+
+    def __post_init__(self):
+        if self.mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode must be 'lockstep' or 'realtime', got {self.mode!r}")
+        if self.on_timeout not in ("continue", "end"):
+            raise ValueError(f"on_timeout must be 'continue' or 'end', got {self.on_timeout!r}")
+        if self.action_timeout_s <= 0 or self.rate_hz <= 0:
+            raise ValueError("action_timeout_s and rate_hz must be positive")
+
+
+@dataclass
+class EpisodeResult:
+    task: str
+    episode: int
+    seed: int
+    success: bool
+    steps: int
+    timeouts: int
+    stale_actions: int
+    mode: str
+    wall_s: float
+    steps_per_s: float
+    # Why the episode ended: success, time_limit, max_steps, timeout.
+    ended_by: str
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+
+class Bridge:
+    def __init__(
+        self, sim: Simulator, frames: HopPublisher, actions: LatestSubscriber, seed: int, config: BridgeConfig
+    ):
+        self.sim = sim
+        self.frames = frames
+        self.actions = actions
+        self.seed = seed
+        self.config = config
+
+    def _publish(self, obs: Observation, episode: int, step: int) -> None:
+        frame = build_frame(
+            task=self.sim.task,
+            instruction=self.sim.instruction,
+            episode=episode,
+            step=step,
+            seed=self.seed,
+            images=obs.images,
+            state=obs.state,
+        )
+        # The bridge is the source: its "receive" time is when the simulator produced the frame.
+        self.frames.publish(frame, obs.produced_unix_ns or now_unix_ns())
+
+    def _action_vector(self, values) -> np.ndarray | None:
+        vector = np.asarray(values, dtype=np.float32)
+        if vector.shape != (self.sim.action_dim,) or not np.all(np.isfinite(vector)):
+            log.warning("ignoring action of shape %s (need %d finite floats)", vector.shape, self.sim.action_dim)
+            return None
+        return vector
+
+    def _wait_action(self, episode: int, step: int) -> tuple[np.ndarray | None, int]:
+        """The action for (episode, step), or None after the timeout; plus how many stale ones came."""
+        deadline = time.monotonic() + self.config.action_timeout_s
+        stale = 0
+        while (remaining := deadline - time.monotonic()) > 0:
+            received = self.actions.recv(timeout=remaining)
+            if received is None:
+                break
+            action = received.message
+            if action.episode != episode or action.step != step:
+                stale += 1
+                continue
+            vector = self._action_vector(action.action)
+            if vector is None:
+                stale += 1
+                continue
+            return vector, stale
+        return None, stale
+
+    def run_episode(self, episode: int) -> EpisodeResult:
+        config = self.config
+        max_steps = min(config.max_steps or self.sim.max_steps, self.sim.max_steps)
+        zero = np.zeros(self.sim.action_dim, dtype=np.float32)
+        obs = self.sim.reset(episode)
+        steps = timeouts = stale = 0
+        success = False
+        ended_by = "max_steps"
+        started = time.monotonic()
+        period = 1.0 / config.rate_hz
+        next_tick = started
+        while steps < max_steps:
+            self._publish(obs, episode, steps)
+            if config.mode == "lockstep":
+                action, stale_here = self._wait_action(episode, steps)
+                stale += stale_here
+                if action is None:
+                    timeouts += 1
+                    log.warning("episode %d step %d: no action within %.2f s", episode, steps, config.action_timeout_s)
+                    if config.on_timeout == "end":
+                        ended_by = "timeout"
+                        break
+                    action = zero
+            else:
+                # Collect actions until the next camera tick; the newest valid one is applied.
+                next_tick = max(next_tick + period, time.monotonic())
+                action = None
+                while (remaining := next_tick - time.monotonic()) > 0:
+                    received = self.actions.recv(timeout=remaining)
+                    if received is None:
+                        break
+                    vector = self._action_vector(received.message.action)
+                    if vector is None:
+                        stale += 1
+                    else:
+                        action = vector
+                if action is None:
+                    timeouts += 1
+                    action = zero
+            obs = self.sim.step(action)
+            steps += 1
+            if obs.success:
+                success = True
+                if config.end_on_success:
+                    ended_by = "success"
+                    break
+            if obs.truncated:
+                ended_by = "time_limit"
+                break
+        wall = time.monotonic() - started
+        return EpisodeResult(
+            task=self.sim.task,
+            episode=episode,
+            seed=self.seed,
+            success=success,
+            steps=steps,
+            timeouts=timeouts,
+            stale_actions=stale,
+            mode=config.mode,
+            wall_s=round(wall, 4),
+            steps_per_s=round(steps / wall, 3) if wall > 0 else 0.0,
+            ended_by=ended_by,
+        )

@@ -1,0 +1,89 @@
+"""Simulators behind one small interface, so the bridge loop knows nothing about benchmarks.
+
+A :class:`Simulator` is built with a run seed and resets to episode ``e`` deterministically: the same
+(seed, episode) gives the same initial scene and, with the same actions, the same frames.
+:func:`make_simulator` turns a task name (``metaworld/reach-v3``, ``libero_10/0``) into one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class Observation:
+    """What the simulator shows after a reset or a step.
+
+    ``images`` maps camera name to an ``(H, W, 3)`` uint8 array, top row first, upright.
+    """
+
+    images: dict[str, np.ndarray]
+    state: np.ndarray
+    reward: float = 0.0
+    success: bool = False
+    # The simulator ended the episode by itself (e.g. its time limit).
+    truncated: bool = False
+    info: dict = field(default_factory=dict)
+    # When the simulator produced it (Unix ns): the bridge's hop receive time.
+    produced_unix_ns: int = field(default_factory=time.time_ns)
+
+
+class Simulator(Protocol):
+    task: str
+    instruction: str
+    cameras: tuple[str, ...]
+    action_dim: int
+    max_steps: int
+
+    def reset(self, episode: int) -> Observation: ...
+
+    def step(self, action: np.ndarray) -> Observation: ...
+
+    def close(self) -> None: ...
+
+
+def episode_rng(seed: int, episode: int) -> np.random.Generator:
+    """The generator of every random choice an episode makes, from (run seed, episode)."""
+    return np.random.default_rng([seed, episode])
+
+
+def make_simulator(task: str, *, seed: int, width: int, height: int, cameras: list[str] | None = None) -> Simulator:
+    """Builds the simulator of ``task``: ``metaworld/<env-name>`` or ``libero_10/<index>``."""
+    benchmark, _, name = task.partition("/")
+    if benchmark == "metaworld":
+        from crt_bridge.sim.metaworld import MetaWorldSim
+
+        return MetaWorldSim(name, seed=seed, width=width, height=height, cameras=cameras)
+    if benchmark == "libero_10":
+        from crt_bridge.sim.libero import LiberoSim
+
+        return LiberoSim(name, seed=seed, width=width, height=height, cameras=cameras)
+    raise ValueError(f"unknown task {task!r}: expected metaworld/<task>-v3 or libero_10/<0..9>")
+
+
+BENCHMARKS = ("mt50", "libero_10")
+
+
+def resolve_tasks(tasks: list[str], benchmark: str | None) -> list[str]:
+    """Full task names from ``--task`` values (a bare ``reach-v3`` means Meta-World) or a benchmark."""
+    resolved = [task if "/" in task else f"metaworld/{task}" for task in tasks]
+    if benchmark == "mt50":
+        from crt_bridge.sim.metaworld import mt50_tasks
+
+        resolved += [f"metaworld/{name}" for name in mt50_tasks()]
+    elif benchmark == "libero_10":
+        resolved += [f"libero_10/{index}" for index in range(10)]
+    elif benchmark is not None:
+        raise ValueError(f"unknown benchmark {benchmark!r}; known: {', '.join(BENCHMARKS)}")
+    if not resolved:
+        raise ValueError("name a task (--task metaworld/reach-v3, --task libero_10/0) or a benchmark (--benchmark)")
+    return resolved
+
+
+def default_size(task: str) -> int:
+    """The paper's resolution: 480² for Meta-World, 360² for LIBERO."""
+    return 360 if task.startswith("libero_10/") else 480
