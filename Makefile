@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup protos build run test test-rust test-python lint
+.PHONY: setup protos build run test test-rust test-python lint fixtures
 
 setup:
 	scripts/setup.sh
@@ -19,8 +19,14 @@ run: setup
 test: setup
 	cargo test --workspace --locked
 	$(VENV)/bin/pytest -q sim-bridge/tests tests
+	$(VENV)/bin/pytest -q models/tests
 
 lint:
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets --locked -- -D warnings
-	$(VENV)/bin/ruff check sim-bridge tests
+	$(VENV)/bin/ruff check sim-bridge tests models
+
+# The tiny CRT generator that crt-node's tests load (seeded random init, dynamic N, H, W).
+fixtures:
+	OMP_WAIT_POLICY=PASSIVE $(VENV)/bin/crt-export --random-init --preset tiny --seed 0 --size 64 \
+		--out services/crt-node/tests/fixtures/crt-tiny.onnx

@@ -33,6 +33,9 @@ if [[ ! -x "$VENV/bin/python" ]]; then
 fi
 "$VENV/bin/pip" install -q --upgrade pip
 "$VENV/bin/pip" install -q -e "sim-bridge[dev]"
+# The CRT models (torch, onnxruntime==1.32.0 whose libonnxruntime.so crt-node loads, onnxscript).
+# torch comes from PyPI's default Linux wheel (it pulls the CUDA libraries; the CPU path needs none).
+"$VENV/bin/pip" install -q -e "models[dev]"
 
 # --- generated code ----------------------------------------------------------------------------
 scripts/gen-protos.sh "$VENV/bin/python"

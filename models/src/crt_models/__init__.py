@@ -1,0 +1,1 @@
+from .generator import PRESETS, CRTGenerator, GeneratorConfig, get_config  # noqa: F401

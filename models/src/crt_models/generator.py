@@ -1,0 +1,110 @@
+"""The CRT generator: a ViT image-to-image restorer (paper section III-B).
+
+    image [B,3,H,W] in [0,1]
+      -> SPT (image + 4 half-patch diagonal shifts, LayerNorm, Linear)  -> tokens [B, N, D]
+      -> depth x pre-norm Block (LSA attention with 2-D RoPE on q, k; MLP)
+      -> LayerNorm -> Linear head to patch pixels [B, N, 3*p*p]
+      -> unpatchify -> (+ input, when `residual`) -> clamp to [0,1]
+
+Any H, W that are multiples of the patch work: RoPE angles are computed from the token grid at run
+time and nothing else depends on the sequence length.
+
+Presets (timm-style named configs) live in `PRESETS`. The paper gives no layer counts; it says it
+scaled the 64x64 base model of Verma et al. up "with wider tokens, more blocks and more heads".
+`libero` and `metaworld` are our reading of that; `cpu-small` is what trains on 2 CPU cores.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import torch
+from torch import nn
+
+from .layers import Block, ShiftedPatchTokenization, rope_2d, unpatchify
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    patch: int = 8
+    dim: int = 192
+    depth: int = 4
+    heads: int = 6
+    mlp_ratio: float = 2.0
+    dropout: float = 0.0
+    lsa: bool = True
+    rope: bool = True
+    rope_base: float = 100.0
+    # Predict a correction added to the input instead of the image itself. Not in the paper: it
+    # makes the identity the starting point, which short CPU training runs need to beat the input.
+    residual: bool = True
+    # The native frame size the preset is meant for (exported as metadata; any multiple works).
+    image_size: int = 128
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PRESETS: dict[str, GeneratorConfig] = {
+    # The test/fixture model: a few hundred KB.
+    "tiny": GeneratorConfig(patch=8, dim=32, depth=2, heads=2, mlp_ratio=2.0, image_size=64),
+    # Trains at tens of img/s on crops on 2 CPU cores; ~1.9 M parameters.
+    "cpu-small": GeneratorConfig(patch=8, dim=192, depth=4, heads=6, mlp_ratio=2.0, image_size=128),
+    # Paper scale. 360 / 12 = 30 and 480 / 16 = 30: a 30 x 30 token grid at the native resolution.
+    "libero": GeneratorConfig(patch=12, dim=768, depth=12, heads=12, mlp_ratio=4.0, image_size=360),
+    "metaworld": GeneratorConfig(patch=16, dim=1024, depth=16, heads=16, mlp_ratio=4.0, image_size=480),
+}
+
+
+def get_config(preset: str, **overrides) -> GeneratorConfig:
+    if preset not in PRESETS:
+        raise KeyError(f"unknown generator preset {preset!r}; valid: {', '.join(PRESETS)}")
+    return replace(PRESETS[preset], **overrides)
+
+
+class CRTGenerator(nn.Module):
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.patch = cfg.patch
+        self.spt = ShiftedPatchTokenization(cfg.patch, cfg.dim)
+        self.blocks = nn.ModuleList(
+            Block(cfg.dim, cfg.heads, cfg.mlp_ratio, lsa=cfg.lsa, rope=cfg.rope, dropout=cfg.dropout)
+            for _ in range(cfg.depth)
+        )
+        self.norm = nn.LayerNorm(cfg.dim)
+        self.head = nn.Linear(cfg.dim, 3 * cfg.patch * cfg.patch)
+        self.apply(self._init_weights)
+        if cfg.residual:
+            # Start exactly at the identity: the correction head outputs zeros.
+            nn.init.zeros_(self.head.weight)
+            nn.init.zeros_(self.head.bias)
+
+    @staticmethod
+    def _init_weights(m: nn.Module) -> None:
+        if isinstance(m, nn.Linear):
+            nn.init.trunc_normal_(m.weight, std=0.02)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.LayerNorm):
+            nn.init.ones_(m.weight)
+            nn.init.zeros_(m.bias)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        _, _, h, w = image.shape
+        p = self.patch
+        torch._check(h % p == 0)
+        torch._check(w % p == 0)
+        x = self.spt(image)
+        rope = rope_2d(h // p, w // p, self.cfg.dim // self.cfg.heads, self.cfg.rope_base,
+                       device=image.device, dtype=x.dtype)
+        for block in self.blocks:
+            x = block(x, rope)
+        out = unpatchify(self.head(self.norm(x)), p, h, w)
+        if self.cfg.residual:
+            out = image + out.to(image.dtype)
+        return out.clamp(0.0, 1.0)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

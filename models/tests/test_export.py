@@ -1,0 +1,77 @@
+"""ONNX export: interface, metadata, and parity with PyTorch in onnxruntime."""
+
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+from crt_models.export import export_onnx, main, parity, read_onnx_metadata
+
+REPO = Path(__file__).resolve().parents[2]
+FIXTURE = REPO / "services/crt-node/tests/fixtures/crt-tiny.onnx"
+# onnxruntime vs PyTorch, float32 on CPU: measured ~2e-7 on the tiny model.
+TOLERANCE = 1e-4
+
+
+def _frames(n: int, h: int, w: int) -> torch.Tensor:
+    """Structured, frame-like images (gradients, edges, a disc), not white noise."""
+    yy, xx = torch.meshgrid(torch.linspace(0, 1, h), torch.linspace(0, 1, w), indexing="ij")
+    out = []
+    for i in range(n):
+        r = (xx + 0.3 * i) % 1.0
+        g = yy
+        b = (((xx - 0.5) ** 2 + (yy - 0.4) ** 2) < 0.05 + 0.02 * i).float()
+        out.append(torch.stack([r, g, b * 0.8 + 0.1]))
+    return torch.stack(out)
+
+
+def test_cli_export_parity_and_metadata(tmp_path, capsys):
+    out = tmp_path / "m.onnx"
+    assert main(["--random-init", "--preset", "tiny", "--seed", "3", "--size", "32", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "max abs diff" in printed
+    meta = read_onnx_metadata(out)
+    for key in ("crt.input_size", "crt.preset", "crt.training_data", "crt.corruptions_seen",
+                "crt.git_revision", "crt.weights_sha256", "crt.dynamic_hw"):
+        assert key in meta
+    assert meta["crt.preset"] == "tiny" and meta["crt.input_size"] == "32x32"
+    assert len(meta["crt.weights_sha256"]) == 64
+
+
+def test_fixture_interface_is_stable():
+    """crt-node's tests load this file: input `image`, output `restored`, dynamic N, H, W."""
+    assert FIXTURE.exists(), "run `make fixtures`"
+    assert FIXTURE.stat().st_size < 600 * 1024
+    sess = ort.InferenceSession(str(FIXTURE), providers=["CPUExecutionProvider"])
+    (inp,), (out,) = sess.get_inputs(), sess.get_outputs()
+    assert (inp.name, inp.type, inp.shape) == ("image", "tensor(float)", ["N", 3, "H", "W"])
+    assert (out.name, out.type, out.shape) == ("restored", "tensor(float)", ["N", 3, "H", "W"])
+    meta = read_onnx_metadata(FIXTURE)
+    assert meta["crt.dynamic_hw"] == "true" and meta["crt.hw_multiple_of"] == "8"
+    for shape in ((1, 3, 64, 64), (2, 3, 40, 72)):
+        x = np.random.default_rng(0).random(shape, dtype=np.float32)
+        y = sess.run(["restored"], {"image": x})[0]
+        assert y.shape == shape and y.min() >= 0 and y.max() <= 1
+        assert np.abs(y - x).max() > 1e-3  # not an identity model
+
+
+def test_fixture_is_reproducible(tmp_path):
+    out = tmp_path / "again.onnx"
+    assert main(["--random-init", "--preset", "tiny", "--seed", "0", "--size", "64", "--out", str(out)]) == 0
+    a, b = read_onnx_metadata(out), read_onnx_metadata(FIXTURE)
+    assert a["crt.weights_sha256"] == b["crt.weights_sha256"]
+
+
+@pytest.mark.parametrize("dynamic_hw", [True, False])
+def test_parity_on_frames(tmp_path, dynamic_hw):
+    from crt_models.generator import CRTGenerator, get_config
+
+    model = CRTGenerator(get_config("tiny"))
+    torch.nn.init.normal_(model.head.weight, std=0.05)
+    out = tmp_path / "p.onnx"
+    export_onnx(model, out, size=48, dynamic_hw=dynamic_hw, metadata={"crt.preset": "tiny"})
+    diff = parity(model, out, _frames(3, 48, 48))
+    assert diff < TOLERANCE
+    if dynamic_hw:
+        assert parity(model, out, _frames(1, 32, 64)) < TOLERANCE
