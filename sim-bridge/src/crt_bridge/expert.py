@@ -19,6 +19,7 @@ import numpy as np
 
 from crt_bridge import keys
 from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, open_session_from_args
+from crt_bridge.logs import setup_logging
 from crt_bridge.wire import Action
 
 log = logging.getLogger(__name__)
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--idle-timeout-s", type=float, help="exit 0 after this long without a frame")
     add_bus_arguments(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    setup_logging(log.name)
 
     expert = MetaWorldExpert()
     session = open_session_from_args(args)

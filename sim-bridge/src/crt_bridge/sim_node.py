@@ -19,6 +19,7 @@ import sys
 from crt_bridge import keys
 from crt_bridge.bridge import NODE, Bridge, BridgeConfig
 from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, open_session_from_args
+from crt_bridge.logs import setup_logging
 from crt_bridge.sim import BENCHMARKS, default_size, make_simulator, resolve_tasks
 
 log = logging.getLogger("crt-sim")
@@ -51,7 +52,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    setup_logging(log.name)
     try:
         tasks = resolve_tasks(args.task, args.benchmark)
         config = BridgeConfig(
