@@ -5,11 +5,21 @@ from __future__ import annotations
 import json
 import socket
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 import zenoh
-from crt_bridge.bus import HopPublisher, LatestSubscriber, loopback_config, now_unix_ns, open_session, session_config
+from crt_bridge.bus import (
+    JOINER,
+    RENDEZVOUS,
+    HopPublisher,
+    LatestSubscriber,
+    loopback_config,
+    now_unix_ns,
+    open_session,
+    session_config,
+)
 from crt_bridge.probe import synthetic_frame
 from crt_bridge.validate import Limits, Rejection, decode_frame
 from crt_bridge.wire import ENCODING_RGB8, Frame
@@ -32,21 +42,38 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-def test_loopback_default_matches_the_deploy_file():
-    shipped = zenoh.Config.from_file(str(DEPLOY / "loopback-peer.json5"))
-    built = loopback_config()
+@pytest.mark.parametrize("role", [RENDEZVOUS, JOINER])
+def test_loopback_defaults_match_the_deploy_files(role):
+    shipped = zenoh.Config.from_file(str(DEPLOY / f"loopback-{role}.json5"))
+    built = loopback_config(role=role)
     for key in KEYS:
         assert json.loads(built.get_json(key)) == json.loads(shipped.get_json(key)), key
+
+
+def test_racing_sessions_still_meet():
+    port = free_port()
+    with ThreadPoolExecutor(2) as pool:
+        first, second = pool.map(lambda _: open_session(port=port), range(2))
+    try:
+        subscriber = LatestSubscriber.frames(first, "test/race")
+        publisher = HopPublisher(second, "test/race", "racer")
+        assert publisher.wait_for_subscriber(10), "the racers never met"
+        publisher.publish(_frame(), now_unix_ns())
+        assert subscriber.recv(timeout=10).message.step == 2
+    finally:
+        first.close()
+        second.close()
 
 
 def test_default_never_leaves_loopback(monkeypatch):
     for name in ("CRT_ZENOH_CONFIG", "CRT_ZENOH_PORT", "CRT_ZENOH_LISTEN", "CRT_ZENOH_CONNECT"):
         monkeypatch.delenv(name, raising=False)
-    config = session_config()
-    for key in ("listen/endpoints", "connect/endpoints"):
-        endpoints = json.loads(config.get_json(key))
-        assert endpoints and all(endpoint.startswith("tcp/127.0.0.1:") for endpoint in endpoints)
-    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    for role in (RENDEZVOUS, JOINER):
+        config = session_config(role=role)
+        for key in ("listen/endpoints", "connect/endpoints"):
+            endpoints = json.loads(config.get_json(key))
+            assert all(endpoint.startswith("tcp/127.0.0.1:") for endpoint in endpoints)
+        assert json.loads(config.get_json("scouting/multicast/enabled")) is False
 
 
 def test_environment_endpoints_override_like_the_rust_nodes(monkeypatch):

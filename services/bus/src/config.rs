@@ -1,15 +1,28 @@
 //! How a node opens its Zenoh session.
 //!
-//! The default is the embedded loopback peer of `deploy/zenoh/loopback-peer.json5`: no router,
-//! no multicast, nothing but `127.0.0.1`. A deployment replaces it wholesale with
-//! `--zenoh-config FILE.json5`, or keeps it and moves the endpoints with `--listen`/`--connect`.
+//! The default is an embedded loopback peer (`deploy/zenoh/loopback-*.json5`): no router, no
+//! multicast, nothing but `127.0.0.1`. The first node on the machine finds the rendezvous port
+//! free and holds it ([`LoopbackRole::Rendezvous`]); every later one listens on an ephemeral port
+//! and connects to it ([`LoopbackRole::Joiner`]); gossip then links every pair directly. A
+//! deployment replaces all of this with `--zenoh-config FILE.json5`, or moves the endpoints with
+//! `--listen`/`--connect`.
 
+use std::net::{Ipv4Addr, TcpListener};
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 
 /// The rendezvous port of the loopback default (Zenoh's usual port).
 pub const DEFAULT_PORT: u16 = 7447;
+
+/// Which form of the loopback default a node runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopbackRole {
+    /// Listens on the rendezvous port (and an ephemeral one); connects to nobody.
+    Rendezvous,
+    /// Listens on an ephemeral port; connects to the rendezvous port.
+    Joiner,
+}
 
 /// Session options shared by every node's command line (`#[command(flatten)]` them).
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -18,7 +31,7 @@ pub struct BusArgs {
     #[arg(long, env = "CRT_ZENOH_CONFIG", value_name = "FILE.json5")]
     pub zenoh_config: Option<PathBuf>,
 
-    /// Rendezvous port of the loopback default: listened on if free, always connected to.
+    /// Rendezvous port of the loopback default.
     #[arg(long, env = "CRT_ZENOH_PORT", value_name = "PORT")]
     pub zenoh_port: Option<u16>,
 
@@ -50,13 +63,22 @@ impl BusArgs {
         }
     }
 
-    /// Builds the Zenoh config these options describe.
-    pub fn zenoh_config(&self) -> Result<zenoh::Config> {
+    fn port(&self) -> u16 {
+        self.zenoh_port.unwrap_or(DEFAULT_PORT)
+    }
+
+    fn is_loopback_default(&self) -> bool {
+        self.zenoh_config.is_none() && self.listen.is_empty() && self.connect.is_empty()
+    }
+
+    /// The config these options describe for a node in `role` (the role matters only for the
+    /// loopback default; a config file or explicit endpoints are taken as they are).
+    pub fn zenoh_config(&self, role: LoopbackRole) -> Result<zenoh::Config> {
         let mut config = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path).map_err(|err| {
                 anyhow::anyhow!("cannot load Zenoh config {}: {err}", path.display())
             })?,
-            None => loopback_config(self.zenoh_port.unwrap_or(DEFAULT_PORT))?,
+            None => loopback_config(self.port(), role)?,
         };
         if !self.listen.is_empty() {
             insert(&mut config, "listen/endpoints", &json_list(&self.listen))?;
@@ -67,24 +89,57 @@ impl BusArgs {
         Ok(config)
     }
 
-    /// Opens the session these options describe.
+    /// Opens the session these options describe. On the loopback default, takes the rendezvous
+    /// port when it is free and joins otherwise, including when another node wins a race for it.
     pub async fn open(&self) -> Result<zenoh::Session> {
-        let config = self.zenoh_config()?;
-        zenoh::open(config)
-            .await
-            .map_err(|err| anyhow::anyhow!("cannot open Zenoh session: {err}"))
+        if !self.is_loopback_default() {
+            return open(self.zenoh_config(LoopbackRole::Joiner)?).await;
+        }
+        if port_is_free(self.port()) {
+            match open(self.zenoh_config(LoopbackRole::Rendezvous)?).await {
+                Ok(session) => {
+                    tracing::debug!(port = self.port(), "holding the loopback rendezvous");
+                    return Ok(session);
+                }
+                Err(err) => tracing::debug!("rendezvous taken meanwhile, joining: {err:#}"),
+            }
+        }
+        open(self.zenoh_config(LoopbackRole::Joiner)?).await
     }
 }
 
-/// The embedded loopback peer (see `deploy/zenoh/loopback-peer.json5`, which a test keeps equal).
-pub fn loopback_config(port: u16) -> Result<zenoh::Config> {
+async fn open(config: zenoh::Config) -> Result<zenoh::Session> {
+    zenoh::open(config)
+        .await
+        .map_err(|err| anyhow::anyhow!("cannot open Zenoh session: {err}"))
+}
+
+fn port_is_free(port: u16) -> bool {
+    TcpListener::bind((Ipv4Addr::LOCALHOST, port)).is_ok()
+}
+
+/// The loopback default (see `deploy/zenoh/loopback-{rendezvous,joiner}.json5`, which a test
+/// keeps equal).
+pub fn loopback_config(port: u16, role: LoopbackRole) -> Result<zenoh::Config> {
     let rendezvous = format!("tcp/127.0.0.1:{port}");
+    let (listen, connect) = match role {
+        LoopbackRole::Rendezvous => (
+            format!(r#""{rendezvous}", "tcp/127.0.0.1:0""#),
+            String::new(),
+        ),
+        LoopbackRole::Joiner => (
+            r#""tcp/127.0.0.1:0""#.to_owned(),
+            format!(r#""{rendezvous}""#),
+        ),
+    };
     let json5 = format!(
         r#"{{
             mode: "peer",
-            listen: {{ endpoints: ["{rendezvous}", "tcp/127.0.0.1:0"], exit_on_failure: false }},
+            // A listener that cannot bind fails `open`: that is how a node learns it lost the
+            // race for the rendezvous.
+            listen: {{ endpoints: [{listen}], exit_on_failure: true }},
             connect: {{
-                endpoints: ["{rendezvous}"],
+                endpoints: [{connect}],
                 retry: {{ period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5 }},
             }},
             scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: true }} }},
@@ -121,33 +176,52 @@ mod tests {
     ];
 
     #[test]
-    fn built_in_default_matches_the_deploy_file() {
-        let file = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../deploy/zenoh/loopback-peer.json5"
-        );
-        let shipped = zenoh::Config::from_file(file).expect("deploy file parses");
-        let built = loopback_config(DEFAULT_PORT).unwrap();
-        for key in KEYS {
-            assert_eq!(
-                built.get_json(key).unwrap(),
-                shipped.get_json(key).unwrap(),
-                "{key} differs between loopback_config() and {file}"
-            );
+    fn built_in_defaults_match_the_deploy_files() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/zenoh");
+        for (role, file) in [
+            (LoopbackRole::Rendezvous, "loopback-rendezvous.json5"),
+            (LoopbackRole::Joiner, "loopback-joiner.json5"),
+        ] {
+            let shipped =
+                zenoh::Config::from_file(format!("{dir}/{file}")).expect("deploy file parses");
+            let built = loopback_config(DEFAULT_PORT, role).unwrap();
+            for key in KEYS {
+                assert_eq!(
+                    built.get_json(key).unwrap(),
+                    shipped.get_json(key).unwrap(),
+                    "{key} differs between loopback_config({role:?}) and {file}"
+                );
+            }
         }
     }
 
     #[test]
     fn default_never_leaves_loopback() {
-        let config = BusArgs::default().zenoh_config().unwrap();
-        for key in ["listen/endpoints", "connect/endpoints"] {
-            let endpoints = config.get_json(key).unwrap();
-            assert!(endpoints.contains("127.0.0.1"), "{key}: {endpoints}");
-            assert!(!endpoints.contains("0.0.0.0"), "{key}: {endpoints}");
+        for role in [LoopbackRole::Rendezvous, LoopbackRole::Joiner] {
+            let config = BusArgs::default().zenoh_config(role).unwrap();
+            for key in ["listen/endpoints", "connect/endpoints"] {
+                let endpoints = config.get_json(key).unwrap();
+                let listed: Vec<String> = serde_json::from_str(&endpoints).unwrap();
+                assert!(
+                    listed.iter().all(|e| e.starts_with("tcp/127.0.0.1:")),
+                    "{key}: {endpoints}"
+                );
+            }
+            assert_eq!(
+                config.get_json("scouting/multicast/enabled").unwrap(),
+                "false"
+            );
         }
+    }
+
+    #[test]
+    fn the_rendezvous_never_connects_to_itself() {
+        let rendezvous = loopback_config(9100, LoopbackRole::Rendezvous).unwrap();
+        assert_eq!(rendezvous.get_json("connect/endpoints").unwrap(), "[]");
+        let joiner = loopback_config(9100, LoopbackRole::Joiner).unwrap();
         assert_eq!(
-            config.get_json("scouting/multicast/enabled").unwrap(),
-            "false"
+            joiner.get_json("connect/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:9100"]"#
         );
     }
 
@@ -158,7 +232,7 @@ mod tests {
             connect: vec!["tcp/127.0.0.1:9002".into(), "tcp/127.0.0.1:9003".into()],
             ..BusArgs::default()
         };
-        let config = args.zenoh_config().unwrap();
+        let config = args.zenoh_config(LoopbackRole::Joiner).unwrap();
         assert_eq!(
             config.get_json("listen/endpoints").unwrap(),
             r#"["tcp/127.0.0.1:9001"]"#
@@ -175,7 +249,10 @@ mod tests {
             zenoh_config: Some("/nonexistent/zenoh.json5".into()),
             ..BusArgs::default()
         };
-        let err = args.zenoh_config().unwrap_err().to_string();
+        let err = args
+            .zenoh_config(LoopbackRole::Joiner)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("/nonexistent/zenoh.json5"), "{err}");
     }
 

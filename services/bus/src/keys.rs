@@ -12,3 +12,11 @@ pub const ACTION: &str = "robot/action";
 pub const CONFIG_ALL: &str = "robot/config/**";
 /// corrupt-node's spec and seed (`crt.v1.CorruptionConfig`).
 pub const CONFIG_CORRUPT: &str = "robot/config/corrupt";
+
+/// Health and status queryables; each node answers on `robot/health/<node name>`.
+pub const HEALTH_ALL: &str = "robot/health/**";
+
+/// The health key of the node called `node`.
+pub fn health(node: &str) -> String {
+    format!("robot/health/{node}")
+}

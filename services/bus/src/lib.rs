@@ -22,7 +22,7 @@ pub mod subscriber;
 pub mod validate;
 pub mod wire;
 
-pub use config::BusArgs;
+pub use config::{BusArgs, LoopbackRole};
 pub use publisher::HopPublisher;
 pub use subscriber::{LatestSubscriber, Received, SubscriberStats};
 pub use validate::{Limits, Rejection, WireMessage};

@@ -198,4 +198,46 @@ async fn three_peers_mesh_through_the_rendezvous_and_survive_its_holder_leaving(
     tokio::time::sleep(Duration::from_millis(500)).await;
     publisher.publish(&mut frame(5, 4), 0).await.unwrap();
     assert_eq!(recv(&subscriber).await.message.step, 5);
+
+    // A node started after the holder left takes the free rendezvous, and the joiners' connect
+    // retries bring it into the mesh.
+    let late_session = bus.open().await.unwrap();
+    let late = LatestSubscriber::<Frame>::declare(&late_session, "test/mesh", Limits::default())
+        .await
+        .unwrap();
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    let mut step = 6;
+    loop {
+        publisher.publish(&mut frame(step, 4), 0).await.unwrap();
+        if let Ok(received) = tokio::time::timeout(Duration::from_millis(200), late.recv()).await {
+            assert_eq!(received.message.step, step);
+            break;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "the late node never joined the mesh"
+        );
+        step += 1;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn nodes_racing_for_the_rendezvous_still_meet() {
+    crt_bus::logging::init();
+    let bus = BusArgs::loopback(free_port());
+    // Both see the port free; one binds it, the other's open fails over to joining.
+    let (first, second) = tokio::join!(bus.open(), bus.open());
+    let (first, second) = (first.unwrap(), second.unwrap());
+    let subscriber = LatestSubscriber::<Frame>::declare(&first, "test/race", Limits::default())
+        .await
+        .unwrap();
+    let publisher = HopPublisher::declare(&second, "test/race", "racer")
+        .await
+        .unwrap();
+    assert!(
+        publisher.wait_for_subscriber(TIMEOUT).await.unwrap(),
+        "the racers never met"
+    );
+    publisher.publish(&mut frame(1, 4), 0).await.unwrap();
+    assert_eq!(recv(&subscriber).await.message.step, 1);
 }

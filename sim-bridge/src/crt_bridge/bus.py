@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import socket
 import threading
 import time
 from collections import Counter
@@ -36,17 +37,32 @@ def now_unix_ns() -> int:
     return time.time_ns()
 
 
-def loopback_config(port: int = DEFAULT_PORT) -> zenoh.Config:
-    """The embedded loopback peer: rendezvous on ``port`` (listened on if free), an ephemeral
-    listener, gossip over open links, multicast off. See ``deploy/zenoh/loopback-peer.json5``."""
+RENDEZVOUS = "rendezvous"
+JOINER = "joiner"
+
+
+def loopback_config(port: int = DEFAULT_PORT, role: str = JOINER) -> zenoh.Config:
+    """The embedded loopback peer (``deploy/zenoh/loopback-{rendezvous,joiner}.json5``).
+
+    The rendezvous holder listens on ``port`` and an ephemeral port and connects to nobody; a
+    joiner listens on an ephemeral port and connects to ``port``. Gossip over open links meshes
+    them; multicast is off. A listener that cannot bind fails ``open``, which is how a node learns
+    that it lost the race for the rendezvous.
+    """
     rendezvous = f"tcp/127.0.0.1:{port}"
+    if role == RENDEZVOUS:
+        listen, connect = [rendezvous, "tcp/127.0.0.1:0"], []
+    elif role == JOINER:
+        listen, connect = ["tcp/127.0.0.1:0"], [rendezvous]
+    else:
+        raise ValueError(f"unknown loopback role {role!r}: expected {RENDEZVOUS!r} or {JOINER!r}")
     return zenoh.Config.from_json5(
         json.dumps(
             {
                 "mode": "peer",
-                "listen": {"endpoints": [rendezvous, "tcp/127.0.0.1:0"], "exit_on_failure": False},
+                "listen": {"endpoints": listen, "exit_on_failure": True},
                 "connect": {
-                    "endpoints": [rendezvous],
+                    "endpoints": connect,
                     "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5},
                 },
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
@@ -60,23 +76,19 @@ def session_config(
     port: int | None = None,
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
+    role: str = JOINER,
 ) -> zenoh.Config:
     """The same precedence as the Rust ``BusArgs``: a config file replaces the loopback default;
     explicit endpoints replace the config's. Unset arguments fall back to the ``CRT_ZENOH_*``
-    environment variables the Rust nodes read."""
-    zenoh_config = zenoh_config or os.environ.get("CRT_ZENOH_CONFIG")
-    if port is None and os.environ.get("CRT_ZENOH_PORT"):
-        port = int(os.environ["CRT_ZENOH_PORT"])
-    listen = list(listen) or _env_list("CRT_ZENOH_LISTEN")
-    connect = list(connect) or _env_list("CRT_ZENOH_CONNECT")
-
+    environment variables the Rust nodes read. ``role`` picks the loopback form."""
+    zenoh_config, port, listen, connect = _with_environment(zenoh_config, port, listen, connect)
     if zenoh_config:
         try:
             config = zenoh.Config.from_file(zenoh_config)
         except Exception as err:  # zenoh raises its own ZError with the parse message
             raise ValueError(f"cannot load Zenoh config {zenoh_config}: {err}") from err
     else:
-        config = loopback_config(DEFAULT_PORT if port is None else port)
+        config = loopback_config(port, role)
     if listen:
         config.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
@@ -84,9 +96,41 @@ def session_config(
     return config
 
 
-def open_session(**kwargs) -> zenoh.Session:
-    """Opens a session; arguments as :func:`session_config`."""
-    return zenoh.open(session_config(**kwargs))
+def open_session(
+    zenoh_config: str | None = None,
+    port: int | None = None,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+) -> zenoh.Session:
+    """Opens a session; arguments as :func:`session_config`. On the loopback default, takes the
+    rendezvous port when it is free and joins otherwise (also when another node wins a race)."""
+    zenoh_config, port, listen, connect = _with_environment(zenoh_config, port, listen, connect)
+    if zenoh_config or listen or connect:
+        return zenoh.open(session_config(zenoh_config, port, listen, connect))
+    if _port_is_free(port):
+        try:
+            return zenoh.open(loopback_config(port, RENDEZVOUS))
+        except zenoh.ZError as err:
+            log.debug("rendezvous %d taken meanwhile, joining: %s", port, err)
+    return zenoh.open(loopback_config(port, JOINER))
+
+
+def _with_environment(zenoh_config, port, listen, connect):
+    zenoh_config = zenoh_config or os.environ.get("CRT_ZENOH_CONFIG")
+    if port is None:
+        port = int(os.environ["CRT_ZENOH_PORT"]) if os.environ.get("CRT_ZENOH_PORT") else DEFAULT_PORT
+    listen = list(listen) or _env_list("CRT_ZENOH_LISTEN")
+    connect = list(connect) or _env_list("CRT_ZENOH_CONNECT")
+    return zenoh_config, port, listen, connect
+
+
+def _port_is_free(port: int) -> bool:
+    with socket.socket() as probe:
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
 
 
 def add_bus_arguments(parser) -> None:

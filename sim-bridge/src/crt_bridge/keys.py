@@ -6,3 +6,9 @@ CAM_RESTORED = "robot/cam/restored"
 ACTION = "robot/action"
 CONFIG_ALL = "robot/config/**"
 CONFIG_CORRUPT = "robot/config/corrupt"
+HEALTH_ALL = "robot/health/**"
+
+
+def health(node: str) -> str:
+    """The health key of the node called ``node``."""
+    return f"robot/health/{node}"

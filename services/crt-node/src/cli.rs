@@ -1,0 +1,48 @@
+//! Command line of crt-node.
+
+use std::path::PathBuf;
+
+use clap::Parser;
+use crt_bus::{keys, BusArgs};
+
+use crate::model::Provider;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "crt-node",
+    about = "Restore camera frames on the bus with an ONNX CRT model"
+)]
+pub struct Args {
+    /// The ONNX model: input `image` float32 [N,3,H,W] in [0,1], output the same shape.
+    #[arg(long, value_name = "FILE.onnx")]
+    pub model: PathBuf,
+
+    /// Key to restore frames from.
+    #[arg(long, default_value = keys::CAM_CORRUPTED)]
+    pub input: String,
+
+    /// Key to publish restored frames on.
+    #[arg(long, default_value = keys::CAM_RESTORED)]
+    pub output: String,
+
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+
+    /// Execution provider; CUDA and TensorRT need the matching cargo feature and an ONNX Runtime
+    /// build with that provider, and fall back to CPU (with a log line) when either is missing.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub provider: Provider,
+
+    /// The libonnxruntime shared library (default: ORT_DYLIB_PATH, else the onnxruntime wheel
+    /// in the nearest .venv).
+    #[arg(long, value_name = "PATH")]
+    pub ort_lib: Option<PathBuf>,
+
+    /// Node name in hops and in the health key robot/health/<name>.
+    #[arg(long, default_value = "crt-node")]
+    pub name: String,
+
+    #[command(flatten)]
+    pub bus: BusArgs,
+}

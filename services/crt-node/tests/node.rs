@@ -1,0 +1,341 @@
+//! crt-node as a process on a loopback bus: restoration, records, failures, backpressure.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use crt_bus::wire::pb::RestorationStatus;
+use crt_bus::wire::{now_unix_ns, Encoding, Frame, Image};
+use crt_bus::{BusArgs, HopPublisher, LatestSubscriber, Limits};
+use sha2::{Digest, Sha256};
+
+const TIMEOUT: Duration = Duration::from_secs(20);
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A crt-node child process, killed when dropped.
+struct Node(Child);
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn crt_node(model: &str, port: u16, extra: &[&str]) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_crt-node"));
+    command
+        .arg("--model")
+        .arg(fixture(model))
+        .args(["--input", "test/in", "--output", "test/out"])
+        .args(["--zenoh-port", &port.to_string()])
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    command
+}
+
+fn image(camera: &str, width: u32, height: u32, pixel: impl Fn(u32, u32, u32) -> u8) -> Image {
+    let mut data = Vec::with_capacity((width * height * 3) as usize);
+    for y in 0..height {
+        for x in 0..width {
+            for c in 0..3 {
+                data.push(pixel(x, y, c));
+            }
+        }
+    }
+    Image {
+        camera: camera.into(),
+        width,
+        height,
+        encoding: Encoding::Rgb8 as i32,
+        data,
+    }
+}
+
+fn gradient(camera: &str, width: u32, height: u32) -> Image {
+    image(camera, width, height, |x, y, c| {
+        ((x * 7 + y * 3 + c * 50) % 256) as u8
+    })
+}
+
+fn frame(step: u64, images: Vec<Image>) -> Frame {
+    Frame {
+        episode: 1,
+        step,
+        images,
+        ..Frame::default()
+    }
+}
+
+/// The test's side of the bus: publishes on the node's input, listens on its output.
+struct Harness {
+    session: zenoh::Session,
+    input: HopPublisher,
+    output: LatestSubscriber<Frame>,
+    _node: Node,
+}
+
+impl Harness {
+    async fn start(model: &str, extra: &[&str]) -> Self {
+        crt_bus::logging::init();
+        let port = free_port();
+        let node = Node(
+            crt_node(model, port, extra)
+                .spawn()
+                .expect("crt-node starts"),
+        );
+        let session = BusArgs::loopback(port).open().await.unwrap();
+        let output = LatestSubscriber::declare(&session, "test/out", Limits::default())
+            .await
+            .unwrap();
+        let input = HopPublisher::declare(&session, "test/in", "test-source")
+            .await
+            .unwrap();
+        assert!(
+            input.wait_for_subscriber(TIMEOUT).await.unwrap(),
+            "crt-node never subscribed"
+        );
+        Self {
+            session,
+            input,
+            output,
+            _node: node,
+        }
+    }
+
+    async fn restore(&self, mut frame: Frame) -> Frame {
+        self.input.publish(&mut frame, now_unix_ns()).await.unwrap();
+        tokio::time::timeout(TIMEOUT, self.output.recv())
+            .await
+            .expect("no restored frame")
+            .message
+    }
+
+    async fn health(&self) -> serde_json::Value {
+        let replies = self.session.get("robot/health/crt-node").await.unwrap();
+        let reply = tokio::time::timeout(TIMEOUT, replies.recv_async())
+            .await
+            .expect("health query timed out")
+            .expect("a health reply");
+        let sample = reply.result().expect("an ok reply");
+        serde_json::from_slice(&sample.payload().to_bytes()).unwrap()
+    }
+}
+
+fn statuses(frame: &Frame) -> Vec<RestorationStatus> {
+    let record = frame.restoration.as_ref().expect("a restoration record");
+    record.images.iter().map(|image| image.status()).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_camera_is_restored_and_the_frame_says_by_what() {
+    let harness = Harness::start("identity-dynamic.onnx", &[]).await;
+    let sent = frame(
+        4,
+        vec![gradient("agentview", 24, 16), gradient("wrist", 8, 8)],
+    );
+    let restored = harness.restore(sent.clone()).await;
+
+    // The identity model returns its input: the u8 → f32 → u8 trip must be exact.
+    assert_eq!(restored.images, sent.images);
+    let record = restored.restoration.as_ref().unwrap();
+    assert_eq!(record.model_id, "identity");
+    let file_hash: String =
+        Sha256::digest(std::fs::read(fixture("identity-dynamic.onnx")).unwrap())
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+    assert_eq!(record.model_sha256, file_hash);
+    assert_eq!(record.mode, "always");
+    assert_eq!(statuses(&restored), vec![RestorationStatus::Restored; 2]);
+    let cameras: Vec<&str> = record.images.iter().map(|i| i.camera.as_str()).collect();
+    assert_eq!(cameras, ["agentview", "wrist"]);
+
+    let nodes: Vec<&str> = restored.hops.iter().map(|hop| hop.node.as_str()).collect();
+    assert_eq!(nodes, ["test-source", "crt-node"]);
+    let hop = &restored.hops[1];
+    assert!(hop.recv_unix_ns <= hop.send_unix_ns);
+    assert!(restored.hops[0].send_unix_ns <= hop.recv_unix_ns);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fixed_size_model_sees_its_size_and_the_frame_keeps_its_own() {
+    let harness = Harness::start("invert-fixed32.onnx", &[]).await;
+
+    // At the model's size: 1 - x, byte for byte.
+    let native = gradient("corner2", 32, 32);
+    let restored = harness.restore(frame(0, vec![native.clone()])).await;
+    let inverted: Vec<u8> = native.data.iter().map(|v| 255 - v).collect();
+    assert_eq!(restored.images[0].data, inverted);
+
+    // Another size goes through resize in and out; a flat image stays flat, so it is exact too.
+    let flat = image("corner2", 48, 40, |_, _, c| [100, 20, 250][c as usize]);
+    let restored = harness.restore(frame(1, vec![flat])).await;
+    let image = &restored.images[0];
+    assert_eq!(
+        (image.width, image.height, image.data.len()),
+        (48, 40, 48 * 40 * 3)
+    );
+    assert!(image.data.chunks(3).all(|p| p == [155, 235, 5]));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_failed_inference_passes_the_frame_on_unrestored_and_flagged() {
+    let harness = Harness::start("reshape-fixed8.onnx", &[]).await;
+
+    let fits = harness
+        .restore(frame(0, vec![gradient("corner2", 8, 8)]))
+        .await;
+    assert_eq!(statuses(&fits), vec![RestorationStatus::Restored]);
+
+    let too_big = gradient("corner2", 16, 16);
+    let failed = harness.restore(frame(1, vec![too_big.clone()])).await;
+    assert_eq!(statuses(&failed), vec![RestorationStatus::Failed]);
+    assert_eq!(
+        failed.images[0], too_big,
+        "a failed image must pass unchanged"
+    );
+    assert_eq!(failed.hops.last().unwrap().node, "crt-node");
+
+    // And the node carries on.
+    let again = harness
+        .restore(frame(2, vec![gradient("corner2", 8, 8)]))
+        .await;
+    assert_eq!(statuses(&again), vec![RestorationStatus::Restored]);
+
+    let health = harness.health().await;
+    assert_eq!(health["frames"]["out"], 3);
+    assert_eq!(health["frames"]["failed"], 1);
+    assert_eq!(health["frames"]["images_failed"], 1);
+    assert_eq!(health["model"]["id"], "reshape8");
+    assert_eq!(health["provider"], "cpu");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_frames_are_counted_and_the_node_stays_up() {
+    let harness = Harness::start("identity-dynamic.onnx", &[]).await;
+    let mut lying = gradient("corner2", 4, 4);
+    lying.width = 100_000;
+    let mut short = gradient("corner2", 4, 4);
+    short.data.pop();
+    use prost::Message;
+    for payload in [
+        b"\xff\xfe garbage".to_vec(),
+        frame(0, vec![lying]).encode_to_vec(),
+        frame(0, vec![short]).encode_to_vec(),
+    ] {
+        harness.input.publish_raw(payload).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let good = harness
+        .restore(frame(5, vec![gradient("corner2", 8, 8)]))
+        .await;
+    assert_eq!(good.step, 5);
+    let health = harness.health().await;
+    assert_eq!(health["frames"]["rejected"], 3);
+    assert_eq!(health["frames"]["rejected_by_kind"]["malformed"], 1);
+    assert_eq!(health["frames"]["rejected_by_kind"]["bad_dimensions"], 1);
+    assert_eq!(health["frames"]["rejected_by_kind"]["size_mismatch"], 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_faster_than_inference_are_dropped_and_counted_exactly() {
+    // The real CRT fixture at 480x480 takes far longer per frame than publishing one.
+    let harness = Harness::start("crt-tiny.onnx", &[]).await;
+    const SENT: u64 = 12;
+    for step in 0..SENT {
+        let mut next = frame(step, vec![gradient("corner2", 480, 480)]);
+        harness
+            .input
+            .publish(&mut next, now_unix_ns())
+            .await
+            .unwrap();
+    }
+    // Wait until every frame is accounted for: published, dropped or rejected.
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
+    let health = loop {
+        let health = harness.health().await;
+        let frames = &health["frames"];
+        let settled = frames["in"] == SENT
+            && frames["out"].as_u64().unwrap() + frames["dropped"].as_u64().unwrap() == SENT;
+        if settled {
+            break health;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "frames unaccounted for: {health}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let frames = &health["frames"];
+    assert_eq!(frames["rejected"], 0);
+    assert!(
+        frames["dropped"].as_u64().unwrap() > 0,
+        "expected drops: {health}"
+    );
+    // The newest frame always survives: latest-only never drops the last one.
+    let mut last = None;
+    while let Ok(received) =
+        tokio::time::timeout(Duration::from_millis(500), harness.output.recv()).await
+    {
+        last = Some(received.message.step);
+    }
+    assert_eq!(last, Some(SENT - 1));
+}
+
+fn startup_error(model: PathBuf) -> String {
+    let output = Command::new(env!("CARGO_BIN_EXE_crt-node"))
+        .arg("--model")
+        .arg(&model)
+        .args(["--zenoh-port", &free_port().to_string()])
+        .output()
+        .expect("crt-node runs");
+    assert!(
+        !output.status.success(),
+        "crt-node accepted {}",
+        model.display()
+    );
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+#[test]
+fn a_missing_model_is_refused_with_its_path() {
+    let error = startup_error(PathBuf::from("/nonexistent/model.onnx"));
+    assert!(
+        error.contains("cannot read model /nonexistent/model.onnx"),
+        "{error}"
+    );
+}
+
+#[test]
+fn a_file_that_is_not_onnx_is_refused() {
+    let path = std::env::temp_dir().join(format!("crt-node-not-onnx-{}.onnx", std::process::id()));
+    std::fs::write(&path, b"this is not an ONNX model").unwrap();
+    let error = startup_error(path.clone());
+    let _ = std::fs::remove_file(&path);
+    assert!(error.contains("is not a loadable ONNX model"), "{error}");
+}
+
+#[test]
+fn a_model_with_the_wrong_input_rank_is_refused() {
+    let error = startup_error(fixture("wrong-rank.onnx"));
+    assert!(
+        error.contains("does not fit the restoration contract"),
+        "{error}"
+    );
+    assert!(error.contains("rank 2"), "{error}");
+}
