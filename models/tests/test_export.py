@@ -6,6 +6,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
+
 from crt_models.export import export_onnx, main, parity, read_onnx_metadata
 
 REPO = Path(__file__).resolve().parents[2]

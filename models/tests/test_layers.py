@@ -1,6 +1,7 @@
 """SPT, 2-D RoPE, LSA and the generator's shape contract."""
 
 import torch
+
 from crt_models.generator import CRTGenerator, get_config
 from crt_models.layers import (
     LocalitySelfAttention,

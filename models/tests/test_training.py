@@ -1,0 +1,95 @@
+"""Discriminator, data reading/split, checkpoints, and a few training steps lowering the loss."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from crt_models.checkpoint import load_generator, read_metadata
+from crt_models.data import PairedCrops, read_pairs, split_pairs
+from crt_models.discriminator import CRTDiscriminator
+from crt_models.discriminator import get_config as dget
+from crt_models.pairs import main as make_pairs
+from crt_models.train import TRAIN_PRESETS, psnr, train
+
+
+@pytest.fixture(scope="module")
+def tiny_pairs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pairs")
+    assert make_pairs(["--synthetic", "40", "--size", "32", "--engine", "python", "--out", str(out),
+                       "--corruptions", "centered-square;horizontal-lines:0.5"]) == 0
+    return out
+
+
+def test_discriminator_scores_each_image():
+    d = CRTDiscriminator(dget("tiny"))
+    assert d(torch.rand(3, 3, 32, 48)).shape == (3,)
+
+
+def test_table_ii_presets():
+    lib, mw = TRAIN_PRESETS["libero"], TRAIN_PRESETS["metaworld"]
+    assert (lib.epochs, lib.lr, lib.batch_size, lib.accumulation) == (30, 1e-4, 12, 12)
+    assert (mw.epochs, mw.lr, mw.batch_size, mw.accumulation) == (37, 7e-4, 8, 32)
+    assert (lib.lambda_l1, lib.lambda_ssim, lib.lambda_adv) == (10.0, 1.0, 0.05)
+
+
+def test_reads_sim_bridge_pairs_jsonl(tmp_path):
+    """The sim-bridge's `crt-dataset pair` layout: pairs.jsonl with clean/corrupted/spec/task/episode."""
+    clean_dir, out = tmp_path / "clean", tmp_path / "pairs"
+    rows = []
+    for ep in range(6):
+        for step in range(2):
+            rel = f"reach-v3/ep{ep:06d}/corner2/{step:06d}.png"
+            for root in (clean_dir, out / "corrupted"):
+                (root / rel).parent.mkdir(parents=True, exist_ok=True)
+                Image.fromarray(np.full((16, 16, 3), ep * 10, np.uint8)).save(root / rel)
+            rows.append({"task": "reach-v3", "episode": ep, "step": step, "camera": "corner2",
+                         "clean": f"../clean/{rel}", "corrupted": f"corrupted/{rel}", "spec": "water-drops"})
+    (out / "pairs.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    pairs = read_pairs(out)
+    assert len(pairs) == 12 and {p.corruption for p in pairs} == {"water-drops"}
+    train, val = split_pairs(pairs, 0.2, seed=0)
+    assert len(train) + len(val) == 12
+    # Split by episode: no episode on both sides; 6 episodes -> 1 held out (20 %).
+    assert not {p.group for p in train} & {p.group for p in val}
+    assert len({p.group for p in val}) == 1
+    assert split_pairs(pairs, 0.2, seed=0) == (train, val)
+
+
+def test_split_is_80_20_and_crops_align(tiny_pairs):
+    pairs = read_pairs(tiny_pairs)
+    assert len(pairs) == 80
+    train, val = split_pairs(pairs, 0.2, seed=0)
+    assert len(val) == 16 and len(train) == 64
+    ds = PairedCrops(train, sorted({p.corruption for p in pairs}), crop=16, seed=0)
+    a, b, _ = ds[0]
+    assert a.shape == b.shape == (3, 16, 16)
+    assert torch.equal(ds[0][0], a)  # crops are a function of (seed, epoch, index)
+
+
+def test_few_steps_lower_the_loss_and_checkpoint_resumes(tiny_pairs, tmp_path):
+    run = tmp_path / "run"
+    common = ["--preset", "tiny", "--data", str(tiny_pairs), "--out", str(run), "--amp", "none", "--quiet",
+              "--batch-size", "4", "--crop", "32", "--lr", "3e-3"]
+    result = train(common + ["--epochs", "4"])
+    g = [h["g"] for h in result["history"]]
+    first, last = np.mean(g[:5]), np.mean(g[-5:])
+    assert last < 0.9 * first, (first, last)
+    metrics = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert len(metrics) == 4
+    assert set(metrics[-1]["val"]) == {"centered-square", "horizontal-lines:0.5", "mean"}
+    assert metrics[-1]["val"]["horizontal-lines:0.5"]["psnr"] > metrics[-1]["val"]["horizontal-lines:0.5"]["psnr_in"]
+    # Checkpoints are safetensors with the config and state as metadata; resume continues the count.
+    meta = read_metadata(run / "last.safetensors")
+    assert json.loads(meta["state"])["epoch"] == 4
+    model, _ = load_generator(run / "best.safetensors")
+    assert model(torch.rand(1, 3, 32, 32)).shape == (1, 3, 32, 32)
+    again = train(common + ["--epochs", "5", "--resume"])
+    assert again["state"]["epoch"] == 5 and len(again["history"]) == len(result["history"]) // 4
+
+
+def test_psnr():
+    a = torch.zeros(1, 3, 4, 4)
+    assert torch.isclose(psnr(a + 0.1, a), torch.tensor([20.0]), atol=1e-4)
