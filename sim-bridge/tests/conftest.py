@@ -1,0 +1,67 @@
+"""Fixtures of the simulator tests: a fresh loopback port, processes that are always cleaned up, and
+a skip (with the reason) only where no headless GL backend can render at all."""
+
+from __future__ import annotations
+
+import functools
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture
+def port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@functools.cache
+def _gl_backend() -> str | None:
+    from crt_bridge.sim.gl import backend_works
+
+    wanted = os.environ.get("MUJOCO_GL")
+    for backend in [wanted] if wanted else ["egl", "osmesa"]:
+        if backend_works(backend):
+            return backend
+    return None
+
+
+@pytest.fixture
+def gl():
+    """Skips when neither EGL nor OSMesa can make a GL context (no renderer: the simulators cannot
+    produce a frame). scripts/setup.sh installs both; a missing Python package fails, not skips."""
+    backend = _gl_backend()
+    if backend is None:
+        pytest.skip("no headless OpenGL here: neither EGL nor OSMesa can create a context (install libegl1/libosmesa6)")
+    os.environ["MUJOCO_GL"] = backend
+    return backend
+
+
+@pytest.fixture
+def spawn():
+    started: list[subprocess.Popen] = []
+
+    def start(*args: str, **kwargs) -> subprocess.Popen:
+        process = subprocess.Popen(list(args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+        started.append(process)
+        return process
+
+    yield start
+    for process in started:
+        if process.poll() is None:
+            process.kill()
+        process.wait(timeout=10)
+
+
+def console_script(name: str) -> str:
+    path = BIN / name
+    if not path.exists():
+        pytest.fail(f"{path} is missing: pip install -e sim-bridge (scripts/setup.sh does)")
+    return str(path)
