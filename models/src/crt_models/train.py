@@ -159,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--cache", action="store_true", help="keep decoded frames in memory")
     ap.add_argument("--training-data-note", default=None, help="provenance note stored in checkpoints")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads (CPU)")
     return ap
 
 
@@ -174,6 +175,8 @@ def train(argv: list[str] | None = None) -> dict:
         over["val_crop"] = args.val_crop or None
     tc = replace(tc, **over)
 
+    if args.threads:
+        torch.set_num_threads(args.threads)
     rank, world, device = setup_distributed()
     main_proc = rank == 0
     torch.manual_seed(args.seed + rank)

@@ -1,0 +1,167 @@
+"""`crt-eval-restore`: PSNR/SSIM per corruption of the corrupted input, classical baselines and CRT
+models on the held-out frames (the validation side of crt-train's seeded 80/20 split).
+
+    crt-eval-restore --data models/data/mw-centered-square --data models/data/mw-gaussian-noise_0.2 ... \
+        --model crt=models/metaworld.onnx --limit 20 --json models/results/metaworld.json
+
+Methods (every one sees the same corrupted frames):
+- `identity`  the corrupted input itself.
+- `median`    3x3 median filter (OpenCV), then 5x5 (`median5`).
+- `nlm`       OpenCV non-local means for colour images (h = hColor = 25, 7x7 template, 21x21 search):
+              one setting for all corruptions, chosen for sigma = 0.2 noise.
+- `telea`     OpenCV Telea inpainting (radius 5) with the *known* mask: the pixels the corruption
+              changed (|corrupted - clean| > 8/255 on any channel), an oracle the CRT does not get.
+              Not applied where that mask covers over half the frame (Gaussian noise): reported n/a.
+- `NAME=FILE.onnx`  a CRT generator exported by crt-export, run in onnxruntime on whole frames.
+
+PSNR in dB over the whole frame; SSIM from pytorch-msssim (11x11 Gaussian window, data range 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from .data import load_rgb, read_pairs, split_pairs
+from .train import psnr, ssim_per_image
+
+MASK_THRESHOLD = 8
+
+
+def _median3(corrupted, clean):
+    return cv2.medianBlur(corrupted, 3)
+
+
+def _median5(corrupted, clean):
+    return cv2.medianBlur(corrupted, 5)
+
+
+def _nlm(corrupted, clean):
+    return cv2.fastNlMeansDenoisingColored(corrupted, None, 25, 25, 7, 21)
+
+
+def known_mask(corrupted: np.ndarray, clean: np.ndarray) -> np.ndarray:
+    diff = np.abs(corrupted.astype(np.int16) - clean.astype(np.int16)).max(axis=2)
+    return (diff > MASK_THRESHOLD).astype(np.uint8) * 255
+
+
+def _telea(corrupted, clean):
+    mask = known_mask(corrupted, clean)
+    if mask.mean() / 255 > 0.5:
+        return None
+    return cv2.inpaint(corrupted, mask, 5, cv2.INPAINT_TELEA)
+
+
+BASELINES = {"identity": lambda c, _: c, "median": _median3, "median5": _median5, "nlm": _nlm, "telea": _telea}
+
+
+class OnnxRestorer:
+    def __init__(self, path: str):
+        import onnxruntime as ort
+
+        from .export import read_onnx_metadata
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 2
+        self.sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+        self.meta = read_onnx_metadata(path)
+        self.multiple = int(self.meta.get("crt.hw_multiple_of", "1"))
+
+    def __call__(self, corrupted: np.ndarray, clean) -> np.ndarray:
+        h, w = corrupted.shape[:2]
+        m = self.multiple
+        ph, pw = (-h) % m, (-w) % m
+        x = np.pad(corrupted, ((0, ph), (0, pw), (0, 0)), mode="edge") if ph or pw else corrupted
+        x = x.astype(np.float32).transpose(2, 0, 1)[None] / 255.0
+        y = self.sess.run(["restored"], {"image": x})[0][0].transpose(1, 2, 0)[:h, :w]
+        return (np.clip(y, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def _metrics(out: np.ndarray, clean: np.ndarray) -> tuple[float, float]:
+    a = torch.from_numpy(out).permute(2, 0, 1)[None].float() / 255
+    b = torch.from_numpy(clean).permute(2, 0, 1)[None].float() / 255
+    return psnr(a, b).item(), ssim_per_image(a, b).item()
+
+
+def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0, split: str = "val") -> dict:
+    """{corruption: {method: {"psnr", "ssim", "n", "s_per_frame"}}}."""
+    by_label: dict[str, list] = {}
+    for d in data:
+        train, val = split_pairs(read_pairs(d), 0.2, seed)
+        for p in val if split == "val" else train:
+            by_label.setdefault(p.corruption, []).append(p)
+    results: dict = {}
+    for label, pairs in sorted(by_label.items()):
+        if limit and len(pairs) > limit:
+            idx = np.linspace(0, len(pairs) - 1, limit).round().astype(int)
+            pairs = [pairs[i] for i in idx]
+        acc = {name: {"psnr": [], "ssim": [], "t": 0.0} for name in methods}
+        for p in pairs:
+            clean, corrupted = load_rgb(p.clean), load_rgb(p.corrupted)
+            for name, fn in methods.items():
+                t0 = time.perf_counter()
+                out = fn(corrupted, clean)
+                acc[name]["t"] += time.perf_counter() - t0
+                if out is None:
+                    continue
+                ps, ss = _metrics(out, clean)
+                acc[name]["psnr"].append(ps)
+                acc[name]["ssim"].append(ss)
+        results[label] = {
+            name: ({"psnr": float(np.mean(a["psnr"])), "ssim": float(np.mean(a["ssim"])), "n": len(a["psnr"]),
+                    "s_per_frame": a["t"] / len(pairs)} if a["psnr"] else {"n": 0})
+            for name, a in acc.items()
+        }
+    return results
+
+
+def markdown(results: dict, methods: list[str]) -> str:
+    head = "| corruption | n | " + " | ".join(methods) + " |"
+    rows = [head, "|" + "---|" * (len(methods) + 2)]
+    for label, res in results.items():
+        n = max(r.get("n", 0) for r in res.values())
+        cells = []
+        for m in methods:
+            r = res[m]
+            cells.append(f"{r['psnr']:.2f} / {r['ssim']:.3f}" if r.get("n") else "n/a")
+        best = max((res[m]["psnr"], m) for m in methods if res[m].get("n"))[1]
+        cells = [f"**{c}**" if m == best else c for c, m in zip(cells, methods, strict=True)]
+        rows.append(f"| {label} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="crt-eval-restore", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", action="append", required=True, help="a paired-set directory (repeatable)")
+    ap.add_argument("--model", action="append", default=[], help="NAME=FILE.onnx (repeatable)")
+    ap.add_argument("--baselines", default="identity,median,median5,nlm,telea")
+    ap.add_argument("--limit", type=int, default=None, help="frames per corruption (evenly spaced)")
+    ap.add_argument("--seed", type=int, default=0, help="the split seed (crt-train's --seed)")
+    ap.add_argument("--split", choices=["val", "train"], default="val")
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args(argv)
+    methods = {b: BASELINES[b] for b in args.baselines.split(",") if b}
+    for spec in args.model:
+        name, _, path = spec.partition("=")
+        methods[name] = OnnxRestorer(path)
+    results = evaluate(args.data, methods, limit=args.limit, seed=args.seed, split=args.split)
+    table = markdown(results, list(methods))
+    print("PSNR (dB) / SSIM per corruption, held-out frames; best PSNR in bold\n")
+    print(table)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"argv": sys.argv[1:] if argv is None else argv, "results": results},
+                                              indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
