@@ -21,7 +21,9 @@ the real scenes, not task demonstrations.
 
 A paired set runs every image of a clean set through the Rust corruption engine (``crt-corrupt``,
 the same engine corrupt-node runs) with the image's own episode, step and camera, and writes
-``pairs.jsonl``: one line per pair with both paths and the ids.
+``OUT/pairs.jsonl``: one line per pair (task, episode, step, camera, spec, seed, and the paths
+``clean/<path>`` and ``corrupted/<path>`` relative to OUT; the clean image is hard-linked or copied
+in, so a paired set stands alone).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import os
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -298,44 +301,59 @@ def default_crt_corrupt() -> str:
     raise FileNotFoundError("crt-corrupt not found: build it (cargo build -p crt-corruption) or set CRT_CORRUPT")
 
 
-def _supports_camera(binary: str) -> bool:
-    result = subprocess.run([binary, "--help"], capture_output=True, text=True, timeout=30)
-    return "--camera" in result.stdout
+def _corrupt_one(binary: str, spec: str, seed: int, row: dict, source: Path, target: Path) -> None:
+    command = [binary, "--corruption", spec, "--seed", str(seed), "--episode", str(row["episode"])]
+    command += ["--step", str(row["step"]), "--camera", row["camera"], str(source), str(target)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    if result.returncode != 0:
+        raise RuntimeError(f"crt-corrupt failed on {row['path']}: {result.stderr.strip()}")
 
 
-def build_pairs(clean: Path, out: Path, *, spec: str, seed: int, binary: str | None = None) -> int:
-    """Corrupts every image of the clean set ``clean`` into ``out``; returns the pair count."""
+def build_pairs(clean: Path, out: Path, *, spec: str, seed: int, binary: str | None = None, jobs: int = 0) -> int:
+    """Corrupts every image of the clean set ``clean`` into ``out``; returns the pair count.
+
+    One ``crt-corrupt`` call per image with the image's own (episode, step, camera), so the draws
+    are the ones corrupt-node makes for that frame on the bus. (Its directory mode numbers frames
+    by file order, which would not match steps when a set keeps every k-th step.)
+    """
     index_path = clean / INDEX
     if not index_path.exists():
         raise FileNotFoundError(f"{clean} is not a clean set: {INDEX} is missing (make one with crt-dataset metaworld)")
     binary = binary or default_crt_corrupt()
-    with_camera = _supports_camera(binary)
     out.mkdir(parents=True, exist_ok=True)
     if (out / PAIRS).exists():
         raise FileExistsError(f"{out} already holds a paired set ({PAIRS}); pick a new folder")
     rows = read_jsonl(index_path)
+    for row in rows:
+        # The clean image travels with the set (a hard link where it can), so the set stands alone.
+        for folder in ("clean", "corrupted"):
+            (out / folder / row["path"]).parent.mkdir(parents=True, exist_ok=True)
+        clean_copy = out / "clean" / row["path"]
+        if not clean_copy.exists():
+            try:
+                os.link(clean / row["path"], clean_copy)
+            except OSError:
+                shutil.copyfile(clean / row["path"], clean_copy)
+    # A bounded pool: at most `jobs` crt-corrupt processes at a time.
+    workers = jobs or os.cpu_count() or 1
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [
+            pool.submit(_corrupt_one, binary, spec, seed, row, clean / row["path"], out / "corrupted" / row["path"])
+            for row in rows
+        ]
+        for future in futures:
+            future.result()
     with open(out / PAIRS, "w") as pairs:
         for row in rows:
-            target = out / "corrupted" / row["path"]
-            target.parent.mkdir(parents=True, exist_ok=True)
-            command = [binary, "--corruption", spec, "--seed", str(seed)]
-            command += ["--episode", str(row["episode"]), "--step", str(row["step"])]
-            if with_camera:
-                command += ["--camera", row["camera"]]
-            command += [str(clean / row["path"]), str(target)]
-            result = subprocess.run(command, capture_output=True, text=True, timeout=120)
-            if result.returncode != 0:
-                raise RuntimeError(f"crt-corrupt failed on {row['path']}: {result.stderr.strip()}")
             pair = {
                 **{key: row[key] for key in ("task", "episode", "step", "camera", "width", "height")},
-                "clean": os.path.relpath(clean / row["path"], out),
-                "corrupted": os.path.relpath(target, out),
+                "clean": f"clean/{row['path']}",
+                "corrupted": f"corrupted/{row['path']}",
                 "spec": spec,
                 "seed": seed,
             }
             pairs.write(json.dumps(pair, sort_keys=True) + "\n")
-    meta = {"clean_set": os.path.relpath(clean, out), "spec": spec, "seed": seed, "pairs": len(rows)}
-    meta["camera_in_draw"] = with_camera
+    meta = {"clean_set": str(clean.resolve()), "spec": spec, "seed": seed, "pairs": len(rows)}
     (out / META).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return len(rows)
 
@@ -368,6 +386,7 @@ def _parser() -> argparse.ArgumentParser:
     pair.add_argument("--corruption", required=True, help="corruption spec, e.g. horizontal-lines:0.5")
     pair.add_argument("--seed", type=int, default=0)
     pair.add_argument("--crt-corrupt", help="path of the crt-corrupt binary (default: CRT_CORRUPT, PATH, target/)")
+    pair.add_argument("--jobs", type=int, default=0, help="crt-corrupt processes at once (default: CPU count)")
     return parser
 
 
@@ -376,7 +395,9 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(log.name)
     try:
         if args.command == "pair":
-            count = build_pairs(args.clean, args.out, spec=args.corruption, seed=args.seed, binary=args.crt_corrupt)
+            count = build_pairs(
+                args.clean, args.out, spec=args.corruption, seed=args.seed, binary=args.crt_corrupt, jobs=args.jobs
+            )
             print(json.dumps({"pairs": count, "out": str(args.out)}))
             return 0
         if args.episodes < 1 or args.every < 1:
