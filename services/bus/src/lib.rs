@@ -14,6 +14,7 @@
 //! - [`shutdown`] and [`logging`]: SIGINT/SIGTERM handling and `tracing` set-up.
 
 pub mod config;
+pub mod fuzz;
 pub mod keys;
 pub mod logging;
 pub mod publisher;

@@ -1,0 +1,229 @@
+"""Benchmark of the restoration hop, reported as ratios to the bare ONNX Runtime run.
+
+    cargo build --release -p crt-node -p crt-tools
+    .venv/bin/python bench/crt_node.py --model models/metaworld.onnx \
+        [--checkpoint models/metaworld.safetensors] --out bench/results/crt-node.md
+
+For each frame size and camera count, on the same frame:
+- ``ort bare (Rust)``: ONNX Runtime ``run`` alone, input already at the model's size
+  (``crt-restore-bench``);
+- ``restore step (Rust)``: crt-node's whole restore step: u8 -> f32, resize if needed, run, back;
+- ``bus hop``: publish on the node's input, receive its output (two loopback transfers, decode,
+  restore, encode), one frame at a time, against a running release ``crt-node``;
+- ``ort (Python)``: onnxruntime's Python ``run`` on the same float input;
+- ``PyTorch eager``: the same generator from its safetensors checkpoint, if given.
+
+The machine is shared and noisy: each figure is a median over ``--iters`` runs, and only ratios
+within one run are meant to be compared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
+from crt_bridge.probe import synthetic_frame
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def median_us(samples: list[float]) -> float:
+    return statistics.median(samples) * 1e6
+
+
+def timed(fn, warmup: int, iters: int) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(iters):
+        started = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - started)
+    return samples
+
+
+def rust_bench(bin_dir: Path, model: Path, side: int, cameras: int, iters: int, threads: int) -> dict:
+    out = subprocess.run(
+        [
+            str(bin_dir / "crt-restore-bench"),
+            "--model",
+            str(model),
+            "--width",
+            str(side),
+            "--height",
+            str(side),
+            "--cameras",
+            str(cameras),
+            "--iters",
+            str(iters),
+            "--threads",
+            str(threads),
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(out.stdout)
+
+
+def run_size(model: Path, side: int) -> int:
+    meta = ort.InferenceSession(str(model)).get_modelmeta().custom_metadata_map
+    if meta.get("crt.dynamic_hw") == "false":
+        return int(meta["crt.input_size"].split("x")[0])
+    patch = int(meta.get("crt.hw_multiple_of", "1"))
+    return max(patch, (side + patch // 2) // patch * patch)
+
+
+def python_ort(model: Path, batch: np.ndarray, iters: int, threads: int) -> list[float]:
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    session = ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
+    return timed(lambda: session.run(None, {"image": batch}), 3, iters)
+
+
+def torch_eager(checkpoint: Path, batch: np.ndarray, iters: int, threads: int) -> list[float]:
+    import torch
+
+    from crt_models.checkpoint import load_generator
+
+    torch.set_num_threads(threads)
+    model, _ = load_generator(str(checkpoint))
+    model.eval()
+    tensor = torch.from_numpy(batch)
+
+    def step():
+        with torch.inference_mode():
+            model(tensor)
+
+    return timed(step, 3, iters)
+
+
+def bus_hop(bin_dir: Path, model: Path, side: int, cameras: int, iters: int, threads: int) -> list[float]:
+    port = free_port()
+    node = subprocess.Popen(
+        [
+            str(bin_dir / "crt-node"),
+            "--model",
+            str(model),
+            "--input",
+            "bench/in",
+            "--output",
+            "bench/out",
+            "--threads",
+            str(threads),
+            "--zenoh-port",
+            str(port),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    session = open_session(port=port)
+    try:
+        restored = LatestSubscriber.frames(session, "bench/out")
+        publisher = HopPublisher(session, "bench/in", "bench")
+        if not publisher.wait_for_subscriber(30):
+            raise RuntimeError("crt-node never subscribed")
+        names = [f"camera{i}" for i in range(cameras)]
+        frames = [synthetic_frame(step, side, side, names) for step in range(iters + 3)]
+        samples = []
+        for index, frame in enumerate(frames):
+            started = time.perf_counter()
+            publisher.publish(frame, now_unix_ns())
+            if restored.recv(timeout=60) is None:
+                raise RuntimeError("no restored frame within 60 s")
+            if index >= 3:
+                samples.append(time.perf_counter() - started)
+        return samples
+    finally:
+        session.close()
+        node.terminate()
+        node.wait(timeout=10)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model", type=Path, required=True)
+    parser.add_argument("--checkpoint", type=Path)
+    parser.add_argument("--sizes", default="224,360,480")
+    parser.add_argument("--cameras", default="1,2")
+    parser.add_argument("--iters", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--bin-dir", type=Path, default=Path(os.environ.get("CRT_BIN_DIR", REPO / "target/release")))
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+
+    rows = []
+    for side in [int(s) for s in args.sizes.split(",")]:
+        for cameras in [int(c) for c in args.cameras.split(",")]:
+            rust = rust_bench(args.bin_dir, args.model, side, cameras, args.iters, args.threads)
+            size = run_size(args.model, side)
+            batch = np.random.default_rng(0).random((cameras, 3, size, size), dtype=np.float32)
+            row = {
+                "frame": f"{side}x{side}",
+                "cameras": cameras,
+                "run_size": rust["run_size"],
+                "ort_bare_rust_us": rust["bare_run_us"]["p50"],
+                "restore_step_rust_us": rust["restore_us"]["p50"],
+                "bus_hop_us": median_us(bus_hop(args.bin_dir, args.model, side, cameras, args.iters, args.threads)),
+                "ort_python_us": median_us(python_ort(args.model, batch, args.iters, args.threads)),
+            }
+            if args.checkpoint:
+                row["torch_eager_us"] = median_us(torch_eager(args.checkpoint, batch, args.iters, args.threads))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+
+    table = render(rows, args)
+    print(table)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(table)
+        args.out.with_suffix(".json").write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+def render(rows: list[dict], args) -> str:
+    columns = [
+        ("restore step (Rust)", "restore_step_rust_us"),
+        ("bus hop", "bus_hop_us"),
+        ("ort (Python)", "ort_python_us"),
+        ("PyTorch eager", "torch_eager_us"),
+    ]
+    header = "| frame | cameras | run at | ort bare (Rust), ms | " + " | ".join(f"{name} / bare" for name, _ in columns)
+    lines = [
+        f"Model `{args.model}`, {args.threads} thread(s), median of {args.iters} runs each.",
+        f"Command: `{' '.join(sys.argv)}`",
+        "",
+        header + " |",
+        "|" + "---|" * (4 + len(columns)),
+    ]
+    for row in rows:
+        bare = row["ort_bare_rust_us"]
+        ratios = [f"{row[key] / bare:.2f}" if key in row else "n/a" for _, key in columns]
+        lines.append(
+            f"| {row['frame']} | {row['cameras']} | {row['run_size']} | {bare / 1000:.1f} | "
+            + " | ".join(ratios)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
