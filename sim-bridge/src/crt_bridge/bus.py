@@ -145,6 +145,15 @@ def open_session_from_args(args) -> zenoh.Session:
     return open_session(zenoh_config=args.zenoh_config, port=args.zenoh_port, listen=args.listen, connect=args.connect)
 
 
+def action_for(frame: Frame, values) -> Action:
+    """An Action for ``frame``'s step that carries the frame's hops, so the whole
+    observation-to-action loop can be timed hop by hop (the publisher appends the actor's hop)."""
+    action = Action(episode=frame.episode, step=frame.step)
+    action.action.extend(float(value) for value in values)
+    action.hops.extend(frame.hops)
+    return action
+
+
 class HopPublisher:
     """Publishes one key as one named node, stamping the node's hop on every message."""
 
