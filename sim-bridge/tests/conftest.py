@@ -60,8 +60,14 @@ def spawn():
         process.wait(timeout=10)
 
 
-def console_script(name: str) -> str:
-    path = BIN / name
-    if not path.exists():
-        pytest.fail(f"{path} is missing: pip install -e sim-bridge (scripts/setup.sh does)")
-    return str(path)
+@pytest.fixture
+def console_script():
+    """The path of one of this package's console scripts, next to the running Python."""
+
+    def locate(name: str) -> str:
+        path = BIN / name
+        if not path.exists():
+            pytest.fail(f"{path} is missing: pip install -e sim-bridge (scripts/setup.sh does)")
+        return str(path)
+
+    return locate

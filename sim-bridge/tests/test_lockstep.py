@@ -6,14 +6,13 @@ import json
 import time
 
 import pytest
-from conftest import console_script
 
 from crt_bridge import keys
 from crt_bridge.bridge import Bridge, BridgeConfig
 from crt_bridge.bus import HopPublisher, LatestSubscriber, open_session
 
 
-def test_lockstep_episode_with_the_expert_across_the_bus_ends_in_success(gl, port, spawn, tmp_path):
+def test_lockstep_episode_with_the_expert_across_the_bus_ends_in_success(gl, port, spawn, tmp_path, console_script):
     expert = spawn(console_script("crt-expert"), "--zenoh-port", str(port), "--idle-timeout-s", "30")
     results = tmp_path / "results.jsonl"
     sim = spawn(
