@@ -18,9 +18,8 @@ import sys
 import numpy as np
 
 from crt_bridge import keys
-from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, open_session_from_args
+from crt_bridge.bus import HopPublisher, LatestSubscriber, action_for, add_bus_arguments, open_session_from_args
 from crt_bridge.logs import setup_logging
-from crt_bridge.wire import Action
 
 log = logging.getLogger(__name__)
 
@@ -80,9 +79,8 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError as err:
                 log.warning("episode %d step %d: %s", frame.episode, frame.step, err)
                 continue
-            action = Action(episode=frame.episode, step=frame.step)
-            action.action.extend(vector.tolist())
-            actions.publish(action, received.recv_unix_ns)
+            # The action carries the frame's hops, so the whole loop can be timed hop by hop.
+            actions.publish(action_for(frame, vector.tolist()), received.recv_unix_ns)
             answered += 1
         log.info("answered %d frames; %s", answered, frames.stats)
     finally:
