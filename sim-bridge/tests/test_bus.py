@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+
 from crt_bridge.bus import (
     JOINER,
     RENDEZVOUS,
