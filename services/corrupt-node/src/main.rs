@@ -1,3 +1,19 @@
-//! corrupt-node: being written (issue 3); this stub keeps the workspace, which already lists
-//! the crate, building.
-fn main() {}
+//! `corrupt-node --corruption SPEC [--seed N] [--zenoh-config F]`: see the library docs.
+
+use anyhow::Result;
+use clap::Parser;
+use corrupt_node::{Cli, Node};
+
+#[tokio::main]
+async fn main() -> Result<()> {
+    crt_bus::logging::init();
+    let cli = Cli::parse();
+    let settings = cli.settings()?;
+    let session = cli.bus.open().await?;
+    let node = Node::declare(&session, settings).await?;
+    node.run(crt_bus::shutdown::signal()).await?;
+    session
+        .close()
+        .await
+        .map_err(|err| anyhow::anyhow!("closing the Zenoh session: {err}"))
+}
