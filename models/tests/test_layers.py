@@ -116,3 +116,14 @@ def test_paper_presets_fit_native_resolutions():
         cfg = get_config(name)
         small = get_config("cpu-small")
         assert cfg.dim > small.dim and cfg.depth > small.depth and cfg.heads > small.heads
+
+
+def test_windowed_generator_restores_tiles_independently():
+    g = CRTGenerator(get_config("tiny")).eval()
+    torch.nn.init.normal_(g.head.weight, std=0.02)
+    x = torch.rand(1, 3, 32, 64)
+    g.window = 16
+    y = g(x)
+    g.window = None
+    assert y.shape == x.shape
+    assert torch.allclose(y[..., 16:32, 32:48], g(x[..., 16:32, 32:48]), atol=1e-6)

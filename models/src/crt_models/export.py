@@ -51,7 +51,7 @@ def export_onnx(model: CRTGenerator, out: str | Path, *, size: int, dynamic_hw: 
     import onnx
 
     model = model.eval().float()
-    p = model.patch
+    p = model.window or model.patch
     example = torch.rand(2, 3, size, size, generator=torch.Generator().manual_seed(0))
     batch = torch.export.Dim("batch", min=1, max=1024)
     shapes: dict = {0: batch}
@@ -142,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tolerance", type=float, default=1e-4, help="max abs diff ONNX vs PyTorch (fail above)")
     ap.add_argument("--training-data", default=None, help="override the training-data note")
     ap.add_argument("--opset", type=int, default=OPSET)
+    ap.add_argument("--window", type=int, default=None,
+                    help="restore in independent WxW tiles (H, W must be multiples of it); default: whole frame")
     return ap
 
 
@@ -165,14 +167,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.training_data is not None:
         training_data = args.training_data
     cfg = model.cfg
+    if args.window:
+        if args.window % cfg.patch:
+            raise SystemExit(f"crt-export: --window {args.window} is not a multiple of the patch {cfg.patch}")
+        model.window = args.window
+    multiple = args.window or cfg.patch
     size = args.size or cfg.image_size
-    if size % cfg.patch:
-        raise SystemExit(f"crt-export: --size {size} is not a multiple of the patch {cfg.patch}")
+    if size % multiple:
+        raise SystemExit(f"crt-export: --size {size} is not a multiple of {multiple}")
     metadata = {
         "crt.interface": "image float32 [N,3,H,W] RGB in [0,1] -> restored float32 [N,3,H,W] in [0,1]",
         "crt.input_size": f"{size}x{size}",
         "crt.dynamic_hw": "true" if args.dynamic_hw else "false",
-        "crt.hw_multiple_of": str(cfg.patch),
+        "crt.hw_multiple_of": str(multiple),
+        "crt.window": str(args.window or "none (global attention over the whole frame)"),
         "crt.preset": preset,
         "crt.config": json.dumps(cfg.to_dict(), sort_keys=True),
         "crt.parameters": str(count_parameters(model)),
@@ -185,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     export_onnx(model, args.out, size=size, dynamic_hw=args.dynamic_hw, metadata=metadata, opset=args.opset)
     if args.frames:
-        images = load_frames(args.frames, size if not args.dynamic_hw else None, cfg.patch)
+        images = load_frames(args.frames, size if not args.dynamic_hw else None, multiple)
         what = f"{len(images)} real frames {tuple(images.shape[2:])} from {args.frames}"
     else:
         images = torch.rand(2, 3, size, size, generator=torch.Generator().manual_seed(1))

@@ -90,7 +90,24 @@ class CRTGenerator(nn.Module):
             nn.init.ones_(m.weight)
             nn.init.zeros_(m.bias)
 
+    # Windowed inference (set by crt-export --window): the frame is cut into window x window tiles that
+    # are restored independently (attention within a tile), as the model saw crops in training. It keeps
+    # the cost linear in the frame area: cpu-small at 480x480 is ~20 s/frame in ORT with global attention.
+    window: int | None = None
+
     def forward(self, image: torch.Tensor) -> torch.Tensor:
+        t = self.window
+        if t:
+            b, c, h, w = image.shape
+            torch._check(h % t == 0)
+            torch._check(w % t == 0)
+            tiles = image.reshape(b, c, h // t, t, w // t, t).permute(0, 2, 4, 1, 3, 5).reshape(-1, c, t, t)
+            out = self._restore(tiles)
+            out = out.reshape(b, h // t, w // t, c, t, t).permute(0, 3, 1, 4, 2, 5)
+            return out.reshape(b, c, h, w)
+        return self._restore(image)
+
+    def _restore(self, image: torch.Tensor) -> torch.Tensor:
         _, _, h, w = image.shape
         p = self.patch
         torch._check(h % p == 0)
