@@ -48,17 +48,6 @@ def median_us(samples: list[float]) -> float:
     return statistics.median(samples) * 1e6
 
 
-def timed(fn, warmup: int, iters: int) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    samples = []
-    for _ in range(iters):
-        started = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - started)
-    return samples
-
-
 def rust_bench(bin_dir: Path, model: Path, side: int, cameras: int, iters: int, threads: int) -> dict:
     out = subprocess.run(
         [
@@ -91,29 +80,36 @@ def run_size(model: Path, side: int) -> int:
     return max(patch, (side + patch // 2) // patch * patch)
 
 
-def python_ort(model: Path, batch: np.ndarray, iters: int, threads: int) -> list[float]:
+def python_runs(model: Path, checkpoint: Path | None, batch: np.ndarray, iters: int, threads: int):
+    """onnxruntime's Python run and (with a checkpoint) PyTorch eager, interleaved."""
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     session = ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
-    return timed(lambda: session.run(None, {"image": batch}), 3, iters)
+    runs = {"ort_python_us": lambda: session.run(None, {"image": batch})}
+    if checkpoint:
+        import torch
 
+        from crt_models.checkpoint import load_generator
 
-def torch_eager(checkpoint: Path, batch: np.ndarray, iters: int, threads: int) -> list[float]:
-    import torch
+        torch.set_num_threads(threads)
+        generator, _ = load_generator(str(checkpoint))
+        generator.eval()
+        tensor = torch.from_numpy(batch)
 
-    from crt_models.checkpoint import load_generator
+        def eager():
+            with torch.inference_mode():
+                generator(tensor)
 
-    torch.set_num_threads(threads)
-    model, _ = load_generator(str(checkpoint))
-    model.eval()
-    tensor = torch.from_numpy(batch)
-
-    def step():
-        with torch.inference_mode():
-            model(tensor)
-
-    return timed(step, 3, iters)
+        runs["torch_eager_us"] = eager
+    samples = {name: [] for name in runs}
+    for round_index in range(iters + 3):
+        for name, run in runs.items():
+            started = time.perf_counter()
+            run()
+            if round_index >= 3:
+                samples[name].append(time.perf_counter() - started)
+    return {name: median_us(values) for name, values in samples.items()}
 
 
 def bus_hop(bin_dir: Path, model: Path, side: int, cameras: int, iters: int, threads: int) -> list[float]:
@@ -143,15 +139,18 @@ def bus_hop(bin_dir: Path, model: Path, side: int, cameras: int, iters: int, thr
             raise RuntimeError("crt-node never subscribed")
         names = [f"camera{i}" for i in range(cameras)]
         frames = [synthetic_frame(step, side, side, names) for step in range(iters + 3)]
-        samples = []
+        hop, inside = [], []
         for index, frame in enumerate(frames):
             started = time.perf_counter()
             publisher.publish(frame, now_unix_ns())
-            if restored.recv(timeout=60) is None:
+            received = restored.recv(timeout=60)
+            if received is None:
                 raise RuntimeError("no restored frame within 60 s")
             if index >= 3:
-                samples.append(time.perf_counter() - started)
-        return samples
+                hop.append(time.perf_counter() - started)
+                node_hop = received.message.hops[-1]
+                inside.append((node_hop.send_unix_ns - node_hop.recv_unix_ns) / 1e9)
+        return hop, inside
     finally:
         session.close()
         node.terminate()
@@ -176,17 +175,23 @@ def main() -> int:
             rust = rust_bench(args.bin_dir, args.model, side, cameras, args.iters, args.threads)
             size = run_size(args.model, side)
             batch = np.random.default_rng(0).random((cameras, 3, size, size), dtype=np.float32)
+            hop, inside = bus_hop(args.bin_dir, args.model, side, cameras, args.iters, args.threads)
             row = {
                 "frame": f"{side}x{side}",
                 "cameras": cameras,
                 "run_size": rust["run_size"],
                 "ort_bare_rust_us": rust["bare_run_us"]["p50"],
                 "restore_step_rust_us": rust["restore_us"]["p50"],
-                "bus_hop_us": median_us(bus_hop(args.bin_dir, args.model, side, cameras, args.iters, args.threads)),
-                "ort_python_us": median_us(python_ort(args.model, batch, args.iters, args.threads)),
+                "bus_hop_us": median_us(hop),
+                "node_inside_us": median_us(inside),
+                **python_runs(args.model, args.checkpoint, batch, args.iters, args.threads),
             }
-            if args.checkpoint:
-                row["torch_eager_us"] = median_us(torch_eager(args.checkpoint, batch, args.iters, args.threads))
+            # Each pair below was measured interleaved in one process, so its ratio is robust to
+            # the machine's load; ratios across pairs are only as steady as the load was.
+            row["restore_over_bare"] = row["restore_step_rust_us"] / row["ort_bare_rust_us"]
+            row["hop_over_inside"] = row["bus_hop_us"] / row["node_inside_us"]
+            if "torch_eager_us" in row:
+                row["torch_over_ort_python"] = row["torch_eager_us"] / row["ort_python_us"]
             rows.append(row)
             print(json.dumps(row), flush=True)
 
@@ -200,27 +205,23 @@ def main() -> int:
 
 
 def render(rows: list[dict], args) -> str:
-    columns = [
-        ("restore step (Rust)", "restore_step_rust_us"),
-        ("bus hop", "bus_hop_us"),
-        ("ort (Python)", "ort_python_us"),
-        ("PyTorch eager", "torch_eager_us"),
-    ]
-    header = "| frame | cameras | run at | ort bare (Rust), ms | " + " | ".join(f"{name} / bare" for name, _ in columns)
     lines = [
         f"Model `{args.model}`, {args.threads} thread(s), median of {args.iters} runs each.",
         f"Command: `{' '.join(sys.argv)}`",
         "",
-        header + " |",
-        "|" + "---|" * (4 + len(columns)),
+        "Each ratio compares two things measured interleaved, on the same frames, in one run:",
+        "restore step / bare ort run (both Rust, one process); bus hop (publish to receive) / the",
+        "node's own time for those frames (its hop stamps); PyTorch eager / onnxruntime (both",
+        "Python, one process). Absolute times are for orientation only (a shared 2-core machine).",
+        "",
+        "| frame | cameras | run at | bare ort (Rust) ms | restore / bare | bus hop / node | torch eager / ort |",
+        "|---|---|---|---|---|---|---|",
     ]
     for row in rows:
-        bare = row["ort_bare_rust_us"]
-        ratios = [f"{row[key] / bare:.2f}" if key in row else "n/a" for _, key in columns]
+        torch_ratio = f"{row['torch_over_ort_python']:.2f}" if "torch_over_ort_python" in row else "n/a"
         lines.append(
-            f"| {row['frame']} | {row['cameras']} | {row['run_size']} | {bare / 1000:.1f} | "
-            + " | ".join(ratios)
-            + " |"
+            f"| {row['frame']} | {row['cameras']} | {row['run_size']} | {row['ort_bare_rust_us'] / 1000:.1f} | "
+            f"{row['restore_over_bare']:.2f} | {row['hop_over_inside']:.2f} | {torch_ratio} |"
         )
     return "\n".join(lines) + "\n"
 

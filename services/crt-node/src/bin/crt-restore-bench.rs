@@ -58,18 +58,23 @@ fn main() -> Result<()> {
     }
     let mut output = Vec::new();
 
-    let bare_us = time(args.warmup, args.iters, || {
-        bare.run(&batch, args.cameras, h, w, &mut output)
-            .expect("bare run");
-    });
-    let restore_us = time(args.warmup, args.iters, || {
-        let mut copy = frame.clone();
-        let outcome = restorer.restore(&mut copy);
-        assert_eq!(
-            outcome.failed_images, 0,
-            "restore failed during the benchmark"
-        );
-    });
+    // Interleaved, so both see the same load on a shared machine.
+    let (bare_us, restore_us) = interleaved(
+        args.warmup,
+        args.iters,
+        || {
+            bare.run(&batch, args.cameras, h, w, &mut output)
+                .expect("bare run")
+        },
+        || {
+            let mut copy = frame.clone();
+            let outcome = restorer.restore(&mut copy);
+            assert_eq!(
+                outcome.failed_images, 0,
+                "restore failed during the benchmark"
+            );
+        },
+    );
     let summary = serde_json::json!({
         "model": args.model.display().to_string(),
         "frame": format!("{}x{}", args.width, args.height),
@@ -105,15 +110,23 @@ fn test_frame(width: u32, height: u32, cameras: usize) -> Frame {
     }
 }
 
-fn time(warmup: usize, iters: usize, mut body: impl FnMut()) -> Vec<f64> {
-    (0..warmup).for_each(|_| body());
-    (0..iters)
-        .map(|_| {
-            let started = Instant::now();
-            body();
-            started.elapsed().as_secs_f64() * 1e6
-        })
-        .collect()
+/// Times `a` and `b` alternately, `iters` times each after `warmup` rounds, in microseconds.
+fn interleaved(
+    warmup: usize,
+    iters: usize,
+    mut a: impl FnMut(),
+    mut b: impl FnMut(),
+) -> (Vec<f64>, Vec<f64>) {
+    let micros = |body: &mut dyn FnMut()| {
+        let started = Instant::now();
+        body();
+        started.elapsed().as_secs_f64() * 1e6
+    };
+    for _ in 0..warmup {
+        a();
+        b();
+    }
+    (0..iters).map(|_| (micros(&mut a), micros(&mut b))).unzip()
 }
 
 fn summary(samples: &[f64]) -> serde_json::Value {
