@@ -64,11 +64,11 @@ fn bench(c: &mut Criterion) {
 
 /// Criterion's mean estimate (ns) of `group/id`, if that benchmark ran.
 fn mean_ns(root: &std::path::Path, group: &str, id: &str) -> Option<f64> {
-    // Criterion turns characters unsafe in file names (':', '@', ',') into '_'.
+    // Criterion turns characters it deems unsafe in file names (':' and ',') into '_'.
     let dir: String = id
         .chars()
         .map(|c| {
-            if c.is_alphanumeric() || c == '-' || c == '.' {
+            if c.is_alphanumeric() || "-.@".contains(c) {
                 c
             } else {
                 '_'
