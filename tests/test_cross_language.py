@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
-import time
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
 from crt_bridge.probe import frame_summary, synthetic_frame
@@ -110,8 +109,9 @@ def test_the_rust_tap_survives_hostile_payloads_from_python(port, rust_bin, spaw
             lying.SerializeToString(),
         ):
             publisher.publish_raw(payload)
-            # One at a time, so each is decoded (and rejected) rather than replaced unseen.
-            time.sleep(0.3)
+            # One at a time: the tap logs each rejection, so wait for that line before the next
+            # payload (a second one sent sooner could replace the first unseen).
+            wait_for_line(tap.stderr, "rejected payload", tap)
         good = synthetic_frame(9, 8, 8, ["corner2"])
         publisher.publish(good, now_unix_ns())
         line = json.loads(tap.stdout.readline())

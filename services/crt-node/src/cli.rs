@@ -6,6 +6,26 @@ use clap::Parser;
 use crt_bus::{keys, BusArgs};
 
 use crate::model::Provider;
+use crate::restorer::Gate;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GateMode {
+    Always,
+    Detect,
+    Blend,
+}
+
+impl Args {
+    pub fn gate(&self) -> Gate {
+        match self.gate {
+            GateMode::Always => Gate::Always,
+            GateMode::Detect => Gate::Detect {
+                threshold: self.threshold,
+            },
+            GateMode::Blend => Gate::Blend,
+        }
+    }
+}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -38,6 +58,19 @@ pub struct Args {
     /// in the nearest .venv).
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
+
+    /// When to restore: every image (the paper), only images the detector scores as corrupted,
+    /// or everywhere but keeping the input where the model's own mask says it is clean.
+    #[arg(long, value_enum, default_value = "always")]
+    pub gate: GateMode,
+
+    /// The corruption detector for `--gate detect` (output `score` [N] in [0,1]).
+    #[arg(long, value_name = "FILE.onnx")]
+    pub detector: Option<PathBuf>,
+
+    /// `--gate detect`: images scoring at or above this are restored, the rest pass untouched.
+    #[arg(long, default_value_t = 0.5)]
+    pub threshold: f32,
 
     /// Node name in hops and in the health key robot/health/<name>.
     #[arg(long, default_value = "crt-node")]

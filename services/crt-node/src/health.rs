@@ -13,12 +13,14 @@ pub struct Health {
     pub model_id: String,
     pub model_sha256: String,
     pub provider: String,
+    pub gate: String,
     pub input_key: String,
     pub output_key: String,
     input: Arc<SubscriberStats>,
     frames_out: AtomicU64,
     frames_failed: AtomicU64,
     images_failed: AtomicU64,
+    images_passed: AtomicU64,
     inference_us: Mutex<Histogram<u64>>,
     hop_us: Mutex<Histogram<u64>>,
 }
@@ -28,6 +30,7 @@ impl Health {
         model_id: String,
         model_sha256: String,
         provider: String,
+        gate: String,
         input_key: String,
         output_key: String,
         input: Arc<SubscriberStats>,
@@ -38,20 +41,30 @@ impl Health {
             model_id,
             model_sha256,
             provider,
+            gate,
             input_key,
             output_key,
             input,
             frames_out: AtomicU64::new(0),
             frames_failed: AtomicU64::new(0),
             images_failed: AtomicU64::new(0),
+            images_passed: AtomicU64::new(0),
             inference_us: histogram(),
             hop_us: histogram(),
         }
     }
 
-    /// Records one published frame: its inference time, its whole time in this node, and how
-    /// many of its images failed.
-    pub fn record(&self, inference_us: u64, hop_us: u64, failed_images: usize) {
+    /// Records one published frame: its inference time, its whole time in this node, how many
+    /// of its images failed and how many the gate passed through.
+    pub fn record(
+        &self,
+        inference_us: u64,
+        hop_us: u64,
+        failed_images: usize,
+        passed_images: usize,
+    ) {
+        self.images_passed
+            .fetch_add(passed_images as u64, Ordering::Relaxed);
         self.frames_out.fetch_add(1, Ordering::Relaxed);
         if failed_images > 0 {
             self.frames_failed.fetch_add(1, Ordering::Relaxed);
@@ -67,6 +80,7 @@ impl Health {
         serde_json::json!({
             "model": { "id": self.model_id, "sha256": self.model_sha256 },
             "provider": self.provider,
+            "gate": self.gate,
             "input_key": self.input_key,
             "output_key": self.output_key,
             "frames": {
@@ -78,6 +92,7 @@ impl Health {
                 "out": self.frames_out.load(Ordering::Relaxed),
                 "failed": self.frames_failed.load(Ordering::Relaxed),
                 "images_failed": self.images_failed.load(Ordering::Relaxed),
+                "images_passed_through": self.images_passed.load(Ordering::Relaxed),
             },
             "inference_us": percentiles(&self.inference_us),
             "hop_us": percentiles(&self.hop_us),

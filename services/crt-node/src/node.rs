@@ -9,6 +9,7 @@ use crt_bus::wire::{now_unix_ns, Frame};
 use crt_bus::{keys, HopPublisher, LatestSubscriber, Limits};
 
 use crate::cli::Args;
+use crate::detector::Detector;
 use crate::health::Health;
 use crate::model::{LoadOptions, RestorationModel};
 use crate::restorer::Restorer;
@@ -22,6 +23,12 @@ pub async fn run(args: Args) -> Result<()> {
         provider: args.provider,
     };
     let model = RestorationModel::load(environment, &args.model, &options)?;
+    let detector = match &args.detector {
+        Some(path) => Some(Detector::load(environment, path, &options)?),
+        None => None,
+    };
+    let mut restorer = Restorer::new(model, detector, args.gate())?;
+    let model = restorer.model();
 
     let session = args.bus.open().await?;
     let subscriber =
@@ -31,6 +38,7 @@ pub async fn run(args: Args) -> Result<()> {
         model.id.clone(),
         model.sha256.clone(),
         format!("{:?}", model.provider).to_lowercase(),
+        args.gate().name().to_owned(),
         args.input.clone(),
         args.output.clone(),
         subscriber.stats(),
@@ -43,7 +51,6 @@ pub async fn run(args: Args) -> Result<()> {
     let health_task = tokio::spawn(serve_health(queryable, health.clone()));
     tracing::info!(input = %args.input, output = %args.output, health = %health_key, "crt-node ready");
 
-    let mut restorer = Restorer::new(model);
     let shutdown = crt_bus::shutdown::signal();
     tokio::pin!(shutdown);
     loop {
@@ -56,7 +63,7 @@ pub async fn run(args: Args) -> Result<()> {
                 let inference_us = started.elapsed().as_micros() as u64;
                 publisher.publish(&mut frame, received.recv_unix_ns).await?;
                 let hop_us = now_unix_ns().saturating_sub(received.recv_unix_ns) / 1_000;
-                health.record(inference_us, hop_us, outcome.failed_images);
+                health.record(inference_us, hop_us, outcome.failed_images, outcome.passed_images);
             }
             () = &mut shutdown => break,
         }

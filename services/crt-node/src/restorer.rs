@@ -1,15 +1,39 @@
-//! Restores every image of a frame in as few inference calls as possible.
+//! Restores the images of a frame, in as few inference calls as possible, through a gate.
 //!
-//! Images that run at the same size (all of them, for a fixed-size model) go through the model
-//! as one batch. The buffers live here and are reused from frame to frame. An image is only
-//! overwritten after its batch ran, so a failed inference leaves the input untouched, marked
-//! `FAILED` in the record: the consumer decides what to do with an unrestored frame.
+//! Gates: `always` restores every image (the paper's behaviour); `detect` runs the detector first
+//! and passes images it scores below the threshold through untouched, bit for bit; `blend` keeps
+//! the model's output only where its own mask says the image is corrupted
+//! (`mask · restored + (1 − mask) · input`).
+//!
+//! Images that run at the same size (all of them, for a fixed-size model) go through a model as
+//! one batch; the buffers live here and are reused from frame to frame. An image is overwritten
+//! only after its batch ran, so a failed inference leaves it as it came, marked `FAILED`. A failed
+//! detector restores (the safe side): the record then has no score for those images.
 
 use crt_bus::wire::pb::{ImageRestoration, RestorationRecord, RestorationStatus};
 use crt_bus::wire::{Frame, Image};
 
-use crate::model::RestorationModel;
+use crate::detector::{Detection, Detector};
+use crate::model::{InputSize, RestorationModel};
 use crate::pixels::{chw_to_rgb8, resize_rgb8, rgb8_to_chw};
+
+/// When to restore.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Gate {
+    Always,
+    Detect { threshold: f32 },
+    Blend,
+}
+
+impl Gate {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Always => "always",
+            Self::Detect { .. } => "detect",
+            Self::Blend => "blend",
+        }
+    }
+}
 
 /// What restoring one frame did.
 #[derive(Debug, Clone, PartialEq)]
@@ -17,52 +41,102 @@ pub struct Outcome {
     pub record: RestorationRecord,
     /// Images whose inference failed (left as they came).
     pub failed_images: usize,
+    /// Images the gate passed through untouched.
+    pub passed_images: usize,
 }
 
-pub struct Restorer {
-    model: RestorationModel,
-    mode: String,
-    batch_in: Vec<f32>,
-    batch_out: Vec<f32>,
+/// Buffers for building a batch at one size, reused from frame to frame.
+#[derive(Default)]
+struct Batch {
+    input: Vec<f32>,
+    output: Vec<f32>,
+    mask: Vec<f32>,
     resized: Vec<u8>,
     restored: Vec<u8>,
 }
 
-impl Restorer {
-    pub fn new(model: RestorationModel) -> Self {
-        Self {
-            model,
-            mode: "always".into(),
-            batch_in: Vec::new(),
-            batch_out: Vec::new(),
-            resized: Vec::new(),
-            restored: Vec::new(),
+impl Batch {
+    /// Fills `input` with `images[group]`, each resized to (h, w) where it is not that size.
+    fn fill(&mut self, images: &[Image], group: &[usize], (h, w): (usize, usize)) {
+        self.input.clear();
+        for &index in group {
+            let image = &images[index];
+            let (ih, iw) = (image.height as usize, image.width as usize);
+            if (ih, iw) == (h, w) {
+                rgb8_to_chw(&image.data, &mut self.input);
+            } else {
+                resize_rgb8(&image.data, iw, ih, &mut self.resized, w, h);
+                rgb8_to_chw(&self.resized, &mut self.input);
+            }
         }
+    }
+}
+
+pub struct Restorer {
+    model: RestorationModel,
+    detector: Option<Detector>,
+    gate: Gate,
+    batch: Batch,
+}
+
+impl Restorer {
+    /// A restorer; `detect` needs a detector and `blend` a model with a mask output.
+    pub fn new(
+        model: RestorationModel,
+        detector: Option<Detector>,
+        gate: Gate,
+    ) -> anyhow::Result<Self> {
+        match gate {
+            Gate::Detect { threshold } if !(0.0..=1.0).contains(&threshold) => {
+                anyhow::bail!("--threshold {threshold} is outside [0, 1]")
+            }
+            Gate::Detect { .. } if detector.is_none() => {
+                anyhow::bail!("--gate detect needs --detector FILE.onnx")
+            }
+            Gate::Blend if !model.has_mask() => {
+                anyhow::bail!(
+                    "--gate blend needs a model with a \"mask\" output; {} has none",
+                    model.id
+                )
+            }
+            _ => {}
+        }
+        Ok(Self {
+            model,
+            detector,
+            gate,
+            batch: Batch::default(),
+        })
     }
 
     pub fn model(&self) -> &RestorationModel {
         &self.model
     }
 
+    pub fn detector(&self) -> Option<&Detector> {
+        self.detector.as_ref()
+    }
+
     /// Restores `frame`'s images in place and records what happened in `frame.restoration`.
     pub fn restore(&mut self, frame: &mut Frame) -> Outcome {
-        let run_sizes: Vec<(usize, usize)> = frame
-            .images
-            .iter()
-            .map(|image| {
-                self.model
-                    .input_size
-                    .run_size(image.height as usize, image.width as usize)
-            })
-            .collect();
-        let mut statuses = vec![RestorationStatus::Failed; frame.images.len()];
+        let count = frame.images.len();
+        let detections = self.detect(frame);
+        let mut statuses = vec![RestorationStatus::Failed; count];
+        let mut to_restore = Vec::with_capacity(count);
+        for index in 0..count {
+            let pass = match (self.gate, &detections[index]) {
+                (Gate::Detect { threshold }, Some(detection)) => detection.score < threshold,
+                _ => false,
+            };
+            if pass {
+                statuses[index] = RestorationStatus::PassedThrough;
+            } else {
+                to_restore.push(index);
+            }
+        }
 
-        let mut pending: Vec<usize> = (0..frame.images.len()).collect();
-        while let Some(&first) = pending.first() {
-            let size = run_sizes[first];
-            let (group, rest): (Vec<usize>, Vec<usize>) =
-                pending.iter().partition(|&&index| run_sizes[index] == size);
-            pending = rest;
+        let input_size = self.model.input_size.clone();
+        for (size, group) in groups(&frame.images, &to_restore, &input_size) {
             match self.run_group(&mut frame.images, &group, size) {
                 Ok(()) => group
                     .iter()
@@ -80,67 +154,146 @@ impl Restorer {
             .images
             .iter()
             .zip(&statuses)
-            .map(|(image, status)| ImageRestoration {
+            .zip(&detections)
+            .map(|((image, status), detection)| ImageRestoration {
                 camera: image.camera.clone(),
                 status: *status as i32,
-                detector_score: None,
+                detector_score: detection.as_ref().map(|d| d.score),
+                detected_corruption: detection.as_ref().and_then(|d| d.kind.clone()),
             })
             .collect();
         let record = RestorationRecord {
             model_id: self.model.id.clone(),
             model_sha256: self.model.sha256.clone(),
-            mode: self.mode.clone(),
+            mode: self.gate.name().into(),
             images,
         };
         frame.restoration = Some(record.clone());
+        let count_of = |wanted| statuses.iter().filter(|s| **s == wanted).count();
         Outcome {
             record,
-            failed_images: statuses
-                .iter()
-                .filter(|s| **s == RestorationStatus::Failed)
-                .count(),
+            failed_images: count_of(RestorationStatus::Failed),
+            passed_images: count_of(RestorationStatus::PassedThrough),
         }
+    }
+
+    /// The detector's verdict per image (None where the gate has no detector or it failed).
+    fn detect(&mut self, frame: &Frame) -> Vec<Option<Detection>> {
+        let mut detections = vec![None; frame.images.len()];
+        let Some(detector) = self
+            .detector
+            .as_mut()
+            .filter(|_| matches!(self.gate, Gate::Detect { .. }))
+        else {
+            return detections;
+        };
+        let all: Vec<usize> = (0..frame.images.len()).collect();
+        for ((h, w), group) in groups(&frame.images, &all, &detector.input_size) {
+            self.batch.fill(&frame.images, &group, (h, w));
+            match detector.run(&self.batch.input, (group.len(), h, w)) {
+                Ok(verdicts) => {
+                    for (index, verdict) in group.iter().zip(verdicts) {
+                        detections[*index] = Some(verdict);
+                    }
+                }
+                Err(err) => tracing::warn!(
+                    episode = frame.episode,
+                    step = frame.step,
+                    "detector failed, restoring these images: {err:#}"
+                ),
+            }
+        }
+        detections
     }
 
     fn run_group(
         &mut self,
         images: &mut [Image],
         group: &[usize],
-        (run_h, run_w): (usize, usize),
+        (h, w): (usize, usize),
     ) -> anyhow::Result<()> {
-        self.batch_in.clear();
-        for &index in group {
-            let image = &images[index];
-            let (h, w) = (image.height as usize, image.width as usize);
-            if (h, w) == (run_h, run_w) {
-                rgb8_to_chw(&image.data, &mut self.batch_in);
-            } else {
-                resize_rgb8(&image.data, w, h, &mut self.resized, run_w, run_h);
-                rgb8_to_chw(&self.resized, &mut self.batch_in);
-            }
-        }
+        let batch = &mut self.batch;
+        batch.fill(images, group, (h, w));
+        let blend = self.gate == Gate::Blend;
         self.model.run(
-            &self.batch_in,
-            group.len(),
-            run_h,
-            run_w,
-            &mut self.batch_out,
+            &batch.input,
+            (group.len(), h, w),
+            &mut batch.output,
+            blend.then_some(&mut batch.mask),
         )?;
+        if blend {
+            blend_in_place(&mut batch.output, &batch.input, &batch.mask, h * w);
+        }
 
-        let plane = 3 * run_h * run_w;
+        let plane = 3 * h * w;
         for (slot, &index) in group.iter().enumerate() {
-            let output = &self.batch_out[slot * plane..(slot + 1) * plane];
+            let output = &batch.output[slot * plane..(slot + 1) * plane];
             let image = &mut images[index];
-            let (h, w) = (image.height as usize, image.width as usize);
-            if (h, w) == (run_h, run_w) {
+            let (ih, iw) = (image.height as usize, image.width as usize);
+            if (ih, iw) == (h, w) {
                 chw_to_rgb8(output, &mut image.data);
             } else {
-                self.restored.resize(plane, 0);
-                chw_to_rgb8(output, &mut self.restored);
-                resize_rgb8(&self.restored, run_w, run_h, &mut self.resized, w, h);
-                image.data.copy_from_slice(&self.resized);
+                batch.restored.resize(plane, 0);
+                chw_to_rgb8(output, &mut batch.restored);
+                resize_rgb8(&batch.restored, w, h, &mut batch.resized, iw, ih);
+                image.data.copy_from_slice(&batch.resized);
             }
         }
         Ok(())
+    }
+}
+
+/// `restored ← mask · restored + (1 − mask) · input`, per image, the mask shared by the channels.
+fn blend_in_place(restored: &mut [f32], input: &[f32], mask: &[f32], pixels: usize) {
+    for ((out_image, in_image), mask_image) in restored
+        .chunks_mut(3 * pixels)
+        .zip(input.chunks(3 * pixels))
+        .zip(mask.chunks(pixels))
+    {
+        for (out_plane, in_plane) in out_image.chunks_mut(pixels).zip(in_image.chunks(pixels)) {
+            for ((out, &original), &m) in out_plane.iter_mut().zip(in_plane).zip(mask_image) {
+                let m = if m.is_nan() { 1.0 } else { m.clamp(0.0, 1.0) };
+                *out = m * *out + (1.0 - m) * original;
+            }
+        }
+    }
+}
+
+/// `indices` grouped by the size each image runs at, in order of first appearance.
+fn groups(
+    images: &[Image],
+    indices: &[usize],
+    size: &InputSize,
+) -> Vec<((usize, usize), Vec<usize>)> {
+    let mut groups: Vec<((usize, usize), Vec<usize>)> = Vec::new();
+    for &index in indices {
+        let image = &images[index];
+        let run = size.run_size(image.height as usize, image.width as usize);
+        match groups.iter_mut().find(|(s, _)| *s == run) {
+            Some((_, members)) => members.push(index),
+            None => groups.push((run, vec![index])),
+        }
+    }
+    groups
+}
+
+#[cfg(test)]
+mod tests {
+    use super::blend_in_place;
+
+    #[test]
+    fn blending_keeps_the_input_where_the_mask_is_zero() {
+        // One 2-pixel image: mask 0 on the first pixel, 1 on the second.
+        let input = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6];
+        let mut restored = [0.9; 6];
+        blend_in_place(&mut restored, &input, &[0.0, 1.0], 2);
+        assert_eq!(restored, [0.1, 0.9, 0.3, 0.9, 0.5, 0.9]);
+    }
+
+    #[test]
+    fn half_a_mask_averages() {
+        let mut restored = [1.0; 3];
+        blend_in_place(&mut restored, &[0.0; 3], &[0.5], 1);
+        assert_eq!(restored, [0.5; 3]);
     }
 }

@@ -233,13 +233,24 @@ async fn hostile_frames_are_counted_and_the_node_stays_up() {
     let mut short = gradient("corner2", 4, 4);
     short.data.pop();
     use prost::Message;
-    for payload in [
+    for (sent, payload) in [
         b"\xff\xfe garbage".to_vec(),
         frame(0, vec![lying]).encode_to_vec(),
         frame(0, vec![short]).encode_to_vec(),
-    ] {
+    ]
+    .into_iter()
+    .enumerate()
+    {
         harness.input.publish_raw(payload).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(200)).await;
+        // One at a time: wait until the node has judged it, so none replaces another unseen.
+        let deadline = tokio::time::Instant::now() + TIMEOUT;
+        while harness.health().await["frames"]["rejected"] != sent as u64 + 1 {
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "payload {sent} never rejected"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
     }
     let good = harness
         .restore(frame(5, vec![gradient("corner2", 8, 8)]))
@@ -338,4 +349,146 @@ fn a_model_with_the_wrong_input_rank_is_refused() {
         "{error}"
     );
     assert!(error.contains("rank 2"), "{error}");
+}
+
+fn fixture_arg(name: &str) -> String {
+    fixture(name).display().to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_detect_gate_passes_clean_images_bit_identical_and_restores_the_rest() {
+    let detector = fixture_arg("detector-dark.onnx");
+    let harness = Harness::start(
+        "invert-with-mask.onnx",
+        &["--gate", "detect", "--detector", &detector],
+    )
+    .await;
+    // The fixture detector calls an image corrupted when it is dark (mean below 0.3).
+    let bright = image("agentview", 16, 12, |x, y, c| {
+        (150 + (x * 5 + y * 3 + c * 7) % 100) as u8
+    });
+    let dark = image("wrist", 16, 12, |x, y, _| ((x + y) % 40) as u8);
+    let restored = harness
+        .restore(frame(0, vec![bright.clone(), dark.clone()]))
+        .await;
+
+    assert_eq!(
+        restored.images[0], bright,
+        "a clean image must pass bit for bit"
+    );
+    let inverted: Vec<u8> = dark.data.iter().map(|v| 255 - v).collect();
+    assert_eq!(restored.images[1].data, inverted);
+
+    let record = restored.restoration.as_ref().unwrap();
+    assert_eq!(record.mode, "detect");
+    assert_eq!(
+        statuses(&restored),
+        vec![
+            RestorationStatus::PassedThrough,
+            RestorationStatus::Restored
+        ]
+    );
+    let scores: Vec<Option<f32>> = record.images.iter().map(|i| i.detector_score).collect();
+    assert_eq!(scores, vec![Some(0.0), Some(1.0)]);
+    let kinds: Vec<Option<&str>> = record
+        .images
+        .iter()
+        .map(|i| i.detected_corruption.as_deref())
+        .collect();
+    assert_eq!(kinds, vec![Some("bright"), Some("dark")]);
+
+    let health = harness.health().await;
+    assert_eq!(health["gate"], "detect");
+    assert_eq!(health["frames"]["images_passed_through"], 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_threshold_decides_which_side_a_score_falls_on() {
+    let detector = fixture_arg("detector-dark.onnx");
+    // Scores at or above the threshold are restored: at 0, even an image scored clean (0.0) is.
+    let harness = Harness::start(
+        "invert-with-mask.onnx",
+        &[
+            "--gate",
+            "detect",
+            "--detector",
+            &detector,
+            "--threshold",
+            "0",
+        ],
+    )
+    .await;
+    let bright = image("agentview", 8, 8, |_, _, _| 200);
+    let restored = harness.restore(frame(0, vec![bright])).await;
+    assert!(restored.images[0].data.iter().all(|&v| v == 55));
+    assert_eq!(statuses(&restored), vec![RestorationStatus::Restored]);
+    let record = restored.restoration.as_ref().unwrap();
+    assert_eq!(record.images[0].detector_score, Some(0.0));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_blend_gate_keeps_the_input_where_the_mask_says_clean() {
+    let harness = Harness::start("invert-with-mask.onnx", &["--gate", "blend"]).await;
+    // Left half red 0 (the fixture's mask says corrupted), right half red 255 (clean).
+    let split = image("corner2", 8, 4, |x, _, c| {
+        if c == 0 {
+            if x < 4 {
+                0
+            } else {
+                255
+            }
+        } else {
+            60
+        }
+    });
+    let restored = harness.restore(frame(0, vec![split.clone()])).await;
+    let got = &restored.images[0].data;
+    for (pixel, (out, original)) in got.chunks(3).zip(split.data.chunks(3)).enumerate() {
+        let x = pixel % 8;
+        if x < 4 {
+            assert_eq!(
+                out,
+                [255, 195, 195],
+                "pixel {pixel} should be restored (inverted)"
+            );
+        } else {
+            assert_eq!(out, original, "pixel {pixel} should keep the input");
+        }
+    }
+    assert_eq!(restored.restoration.as_ref().unwrap().mode, "blend");
+}
+
+fn startup_error_with(model: &str, extra: &[&str]) -> String {
+    let output = Command::new(env!("CARGO_BIN_EXE_crt-node"))
+        .arg("--model")
+        .arg(fixture(model))
+        .args(extra)
+        .args(["--zenoh-port", &free_port().to_string()])
+        .output()
+        .expect("crt-node runs");
+    assert!(
+        !output.status.success(),
+        "crt-node accepted {model} {extra:?}"
+    );
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+#[test]
+fn gates_missing_what_they_need_are_refused_at_start_up() {
+    let error = startup_error_with("identity-dynamic.onnx", &["--gate", "detect"]);
+    assert!(error.contains("--gate detect needs --detector"), "{error}");
+    let error = startup_error_with("identity-dynamic.onnx", &["--gate", "blend"]);
+    assert!(
+        error.contains("needs a model with a \"mask\" output"),
+        "{error}"
+    );
+    let wrong = fixture_arg("identity-dynamic.onnx");
+    let error = startup_error_with(
+        "identity-dynamic.onnx",
+        &["--gate", "detect", "--detector", &wrong],
+    );
+    assert!(
+        error.contains("does not fit the detector contract"),
+        "{error}"
+    );
 }

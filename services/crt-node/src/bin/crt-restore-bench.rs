@@ -12,7 +12,7 @@ use clap::Parser;
 use crt_bus::wire::{Encoding, Frame, Image};
 use crt_node::model::{LoadOptions, Provider, RestorationModel};
 use crt_node::pixels::rgb8_to_chw;
-use crt_node::restorer::Restorer;
+use crt_node::restorer::{Gate, Restorer};
 use crt_node::runtime;
 
 #[derive(Parser)]
@@ -44,7 +44,11 @@ fn main() -> Result<()> {
         provider: Provider::Cpu,
     };
     let mut bare = RestorationModel::load(environment, &args.model, &options)?;
-    let mut restorer = Restorer::new(RestorationModel::load(environment, &args.model, &options)?);
+    let mut restorer = Restorer::new(
+        RestorationModel::load(environment, &args.model, &options)?,
+        None,
+        Gate::Always,
+    )?;
 
     let frame = test_frame(args.width, args.height, args.cameras);
     let (h, w) = bare
@@ -63,7 +67,7 @@ fn main() -> Result<()> {
         args.warmup,
         args.iters,
         || {
-            bare.run(&batch, args.cameras, h, w, &mut output)
+            bare.run(&batch, (args.cameras, h, w), &mut output, None)
                 .expect("bare run")
         },
         || {
