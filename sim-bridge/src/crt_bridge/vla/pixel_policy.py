@@ -220,3 +220,21 @@ def default_config(camera: str, size: int, state_dim: int = 4, action_dim: int =
         push_to_hub=False,
         **kwargs,
     )
+
+
+def save_checkpoint(policy: CrtPixelPolicy, preprocessor, postprocessor, out) -> None:
+    """LeRobot's checkpoint layout: config.json + model.safetensors + both processors (json +
+    safetensors of the normaliser statistics)."""
+    policy.save_pretrained(out)
+    preprocessor.save_pretrained(out)
+    postprocessor.save_pretrained(out)
+
+
+def random_checkpoint(out, *, camera: str = "corner2", size: int = 120, seed: int = 0) -> None:
+    """A seeded, untrained checkpoint with unit statistics: for tests of the loading path and the bus."""
+    torch.manual_seed(seed)
+    config = default_config(camera, size)
+    policy = CrtPixelPolicy(config)
+    stats = {OBS_STATE: {"mean": torch.zeros(4), "std": torch.ones(4)},
+             ACTION: {"mean": torch.zeros(4), "std": torch.ones(4)}}
+    save_checkpoint(policy, *make_crt_pixel_pre_post_processors(config, stats), out)

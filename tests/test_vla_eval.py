@@ -1,0 +1,48 @@
+"""crt-eval end to end on a loopback bus: the sim bridge, corrupt-node, crt-node and crt-vla, every
+condition of Table I for one short episode; the results, the table, and the hops the VLA saw."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from crt_bridge.vla.table import paper_conditions
+
+FIXTURE = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures" / "crt-tiny.onnx"
+UPSTREAM = {"robot/cam/raw": ["sim-bridge"], "robot/cam/corrupted": ["sim-bridge", "corrupt-node"],
+            "robot/cam/restored": ["sim-bridge", "corrupt-node", "crt-node"]}
+
+
+def test_crt_eval_runs_every_condition_over_the_bus(tmp_path, port, rust_bin):
+    from crt_bridge.vla.pixel_policy import random_checkpoint
+
+    policy = tmp_path / "policy"
+    random_checkpoint(policy, size=120, seed=0)
+    out = tmp_path / "eval"
+    bin_dir = str(Path(rust_bin("corrupt-node")).parent)
+    rust_bin("crt-node")
+    result = subprocess.run(
+        [sys.executable, "-m", "crt_bridge.vla.eval", "--task", "reach-v3", "--episodes", "1", "--max-steps", "3",
+         "--size", "120", "--policy.path", str(policy), "--model", str(FIXTURE), "--out", str(out),
+         "--zenoh-port", str(port), "--bin-dir", bin_dir, "--vla-record", "--no-progress"],
+        capture_output=True, text=True, timeout=420,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    results = json.loads((out / "results.json").read_text())
+    names = [c["name"] for c in results["conditions"]]
+    assert names == [c.name for c in paper_conditions()]
+    for condition in results["conditions"]:
+        assert condition["episodes_run"] == 1 and condition["steps"] == 3
+        assert condition["timeouts"] == 0, condition["name"]
+        chain = ">".join(UPSTREAM[condition["input_key"]] + ["crt-vla"])
+        assert condition["hop_chains"] == {chain: 3}, condition["name"]
+    table = (out / "table.md").read_text()
+    assert "| Meta-World | crt_pixel |" in table and "| Meta-World | crt_pixel + CRT |" in table
+    assert (out / "table.png").stat().st_size > 0 and (out / "latency.md").exists()
+    # What crt-vla itself received: every frame carries the hops of every node upstream of its key.
+    frames = [json.loads(line) for line in (out / "vla-frames.jsonl").read_text().splitlines()]
+    assert len(frames) == 12 * 3
+    for frame in frames:
+        assert frame["hops"] == UPSTREAM[frame["key"]]
+    assert {frame["key"] for frame in frames} == set(UPSTREAM)
+    assert "crt-eval: results in" in result.stdout
