@@ -1,18 +1,27 @@
 #!/usr/bin/env bash
-# The main job on the embedded default: every node on one loopback Zenoh session.
-# Today: a source publishes frames on robot/cam/raw, and crt-tap shows them arriving with their hops.
-# Each stage that lands joins this script (corrupt-node, the sim bridge, crt-node, the VLA node).
+# The main job on the embedded default: the whole graph on one loopback Zenoh session, closed loop.
+#
+#   sim bridge -robot/cam/raw-> corrupt-node -robot/cam/corrupted-> crt-node -robot/cam/restored-> crt-vla
+#       ^------------------------------------ robot/action ------------------------------------------'
+#
+# A small crt-eval: the shipped CRT (models/metaworld.onnx), the pixel policy trained here
+# (sim-bridge/checkpoints/metaworld-pixel), a few Meta-World episodes under every condition of the
+# paper's Table I (clean; each of the five corruptions without and with restoration; clean with
+# restoration). It starts the nodes that are not running, reconfigures corrupt-node at run time,
+# prints the table and the per-hop latency, and leaves everything in $OUT.
+# A few minutes here; the full run is in results/metaworld/README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=${CRT_BIN_DIR:-target/debug}
+VENV=${VENV:-.venv}
+OUT=${OUT:-runs/pipeline}
+TASKS=${TASKS:-handle-press-v3}
+EPISODES=${EPISODES:-2}
 PORT=${CRT_ZENOH_PORT:-7447}
-FRAMES=${FRAMES:-10}
+export CRT_BIN_DIR=${CRT_BIN_DIR:-target/debug} HF_HUB_OFFLINE=${HF_HUB_OFFLINE:-1} OMP_WAIT_POLICY=PASSIVE
 
-pids=()
-trap 'kill "${pids[@]}" 2>/dev/null || true' EXIT
-
-"$BIN/crt-tap" --key robot/cam/raw --count "$FRAMES" --timeout-s 30 --zenoh-port "$PORT" &
-pids+=($!)
-"$BIN/crt-probe" --key robot/cam/raw --count "$FRAMES" --width 224 --height 224 \
-  --cameras corner2 --zenoh-port "$PORT"
-wait "${pids[0]}"
+task_args=()
+for task in $TASKS; do task_args+=(--task "$task"); done
+rm -f "$OUT/results.json"
+exec "$VENV/bin/crt-eval" "${task_args[@]}" --episodes "$EPISODES" --seed 0 --size 120 \
+  --policy.path sim-bridge/checkpoints/metaworld-pixel --model models/metaworld.onnx \
+  --zenoh-port "$PORT" --out "$OUT" "$@"

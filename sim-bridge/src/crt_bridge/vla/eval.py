@@ -144,6 +144,32 @@ class Graph:
             log.info("stopped %s (exit %s)", name, process.returncode)
 
 
+class FrameGrabber:
+    """Saves the frame of (episode, step) that the policy sees in a condition as a PNG, for the record."""
+
+    def __init__(self, session, key: str, episode: int, step: int, path: Path):
+        from crt_bridge.frames import frame_images
+        from crt_bridge.validate import DEFAULT_LIMITS, Rejection, decode_frame
+
+        def on_sample(sample) -> None:
+            try:
+                frame = decode_frame(sample.payload.to_bytes(), DEFAULT_LIMITS)
+            except Rejection:
+                return
+            if frame.episode == episode and frame.step == step and not self.saved:
+                from PIL import Image
+
+                for camera, pixels in frame_images(frame).items():
+                    Image.fromarray(pixels).save(path.with_name(f"{path.stem}-{camera}.png"))
+                self.saved = True
+
+        self.saved = False
+        self._subscriber = session.declare_subscriber(key, on_sample)
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+
 class RecordingActions:
     """The bridge's action subscriber, also feeding the per-hop latency and the hop chains seen."""
 
@@ -184,6 +210,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--vla-record", action="store_true", help="crt-vla writes OUT/vla-frames.jsonl (hops per frame)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--label", default="crt_pixel", help="the model's name in the table")
+    p.add_argument("--frames-step", type=int, default=None,
+                   help="save the frame the policy sees at this step of each condition's first episode (OUT/frames/)")
+    p.add_argument("--merge", type=Path, nargs="+", metavar="DIR",
+                   help="only merge these crt-eval output folders (same conditions, disjoint tasks) into --out")
     return p
 
 
@@ -248,9 +278,45 @@ def write_outputs(out: Path, results: dict, latencies: HopLatencies, benchmark: 
     return table
 
 
+def merge(folders: list[Path], out: Path, label: str) -> int:
+    """One results.json/table from several runs of the same conditions over disjoint tasks (e.g. one
+    crt-eval per task in parallel, each on its own bus)."""
+    runs = [json.loads((folder / "results.json").read_text()) for folder in folders]
+    names = [c["name"] for c in runs[0]["conditions"]]
+    if any([c["name"] for c in run["conditions"]] != names for run in runs):
+        print("crt-eval --merge: the runs do not have the same conditions", file=sys.stderr)
+        return 2
+    merged = {**runs[0], "command": [run["command"] for run in runs],
+              "tasks": [t for run in runs for t in run["tasks"]], "conditions": []}
+    for i in range(len(names)):
+        parts = [run["conditions"][i] for run in runs]
+        episodes = [e for part in parts for e in part["episodes"]]
+        wall, steps = sum(p["wall_s"] for p in parts), sum(p["steps"] for p in parts)
+        chains: Counter = Counter()
+        for part in parts:
+            chains.update(part["hop_chains"])
+        merged["conditions"].append({
+            **parts[0], "success_rate": success_rate(episodes), "episodes": episodes,
+            "per_task": {k: v for p in parts for k, v in p["per_task"].items()}, "episodes_run": len(episodes),
+            "timeouts": sum(p["timeouts"] for p in parts), "steps": steps, "wall_s": wall,
+            "steps_per_s": steps / wall if wall else 0.0, "hop_chains": dict(chains),
+            "latency": [row for p in parts for row in p["latency"]],
+        })
+    out.mkdir(parents=True, exist_ok=True)
+    benchmark = "LIBERO-10" if merged["tasks"][0].startswith("libero_10/") else "Meta-World"
+    print(write_outputs(out, merged, HopLatencies(), benchmark, label))
+    # Per-hop latency stays per run (each had its own bus and its own share of the CPU).
+    sections = [f"## {folder.name} ({', '.join(run['tasks'])})\n\n" + (folder / "latency.md").read_text()
+                for folder, run in zip(folders, runs, strict=True) if (folder / "latency.md").exists()]
+    (out / "latency.md").write_text("# Per-hop latency, per run\n\n" + "\n".join(sections))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(log.name)
+    if args.merge:
+        return merge(args.merge, args.out, args.label)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         tasks = resolve_tasks(args.task, args.benchmark)
@@ -289,6 +355,11 @@ def main(argv: list[str] | None = None) -> int:
                 bar.update(len(tasks) * args.episodes)
                 continue
             graph.configure(condition)
+            grabber = None
+            if args.frames_step is not None:
+                (args.out / "frames").mkdir(exist_ok=True)
+                grabber = FrameGrabber(session, condition.input_key, 0, args.frames_step,
+                                       args.out / "frames" / f"{condition.name.replace(':', '_')}.png")
             time.sleep(0.5)  # let the re-declared subscriber meet the publishers
             actions.latencies, actions.chains = HopLatencies(), Counter()
             episodes, started = [], time.monotonic()
@@ -303,6 +374,8 @@ def main(argv: list[str] | None = None) -> int:
                     episodes.append(json.loads(result.to_json()))
                     bar.update(1)
                     bar.set_postfix_str(f"{condition.name} SR {success_rate(episodes):.0f}%")
+            if grabber is not None:
+                grabber.close()
             wall = time.monotonic() - started
             steps = sum(e["steps"] for e in episodes)
             for segment, values in actions.latencies.samples.items():
