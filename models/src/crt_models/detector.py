@@ -1,0 +1,285 @@
+"""The corruption detector behind crt-node's ``--gate detect``: restore only what is corrupted.
+
+    crt-detector train --data models/data/mw-* --out models/runs/detector-mw
+    crt-detector export --checkpoint models/runs/detector-mw/detector.safetensors --out models/detector-metaworld.onnx
+    crt-detector eval --model models/detector-metaworld.onnx --data models/data/mw-* [--out report.md]
+
+A small fully convolutional classifier (a stride-4 patch stem, three stride-2 conv blocks, global
+average and max pooling) with two heads: ``score``, the probability that the image carries a
+corruption, and ``kind_logits`` over the corruption kinds it was trained on. Global pooling makes
+it size-agnostic: crt-node runs it at the frame's own size (any multiple of 32). It trains on the
+same paired sets as the generator: every clean frame is a negative, every corrupted copy a
+positive labelled with its spec. The split is the generator's (by episode, 80/20, seeded), so the
+held-out numbers are on episodes the detector never saw.
+
+ONNX contract (see services/crt-node/src/detector.rs): input ``image`` float32 [N,3,H,W] in [0,1],
+outputs ``score`` [N] and ``kind_logits`` [N,K], metadata ``crt.detector.kinds``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from crt_models.data import load_rgb, read_pairs, split_pairs, to_tensor
+
+MULTIPLE = 32  # stem stride 4 x three stride-2 blocks
+
+
+class CorruptionDetector(nn.Module):
+    def __init__(self, kinds: int, width: int = 32):
+        super().__init__()
+
+        def block(cin: int, cout: int, stride: int) -> nn.Sequential:
+            return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1), nn.BatchNorm2d(cout), nn.GELU())
+
+        self.stem = nn.Sequential(nn.Conv2d(3, width, 4, 4), nn.BatchNorm2d(width), nn.GELU())
+        self.body = nn.Sequential(
+            block(width, width, 1),
+            block(width, 2 * width, 2),
+            block(2 * width, 2 * width, 2),
+            block(2 * width, 4 * width, 2),
+        )
+        # Average pooling sees spread-out artifacts (noise, lines); max pooling sees local ones
+        # (a drop, the square) that an average over a big frame would wash out.
+        self.score_head = nn.Linear(8 * width, 1)
+        self.kind_head = nn.Linear(8 * width, kinds)
+
+    def features(self, image: torch.Tensor) -> torch.Tensor:
+        x = self.body(self.stem(image * 2.0 - 1.0))
+        return torch.cat([x.mean(dim=(2, 3)), x.amax(dim=(2, 3))], dim=1)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        f = self.features(image)
+        return self.score_head(f).squeeze(1), self.kind_head(f)
+
+
+class ExportWrapper(nn.Module):
+    """What the ONNX graph computes: probabilities, not logits, for the score."""
+
+    def __init__(self, detector: CorruptionDetector):
+        super().__init__()
+        self.detector = detector
+
+    def forward(self, image: torch.Tensor):
+        logit, kinds = self.detector(image)
+        return torch.sigmoid(logit), kinds
+
+
+def samples(roots: list[str], seed: int):
+    """(path, is_corrupted, kind) for train and validation, split by episode like the generator."""
+    pairs = [pair for root in roots for pair in read_pairs(root)]
+    train, val = split_pairs(pairs, 0.2, seed)
+    kinds = sorted({p.corruption for p in pairs})
+
+    def expand(subset):
+        cleans = sorted({str(p.clean) for p in subset})
+        return [(Path(c), 0.0, -1) for c in cleans] + [(p.corrupted, 1.0, kinds.index(p.corruption)) for p in subset]
+
+    return expand(train), expand(val), kinds
+
+
+def load_image(path: Path) -> torch.Tensor:
+    image = load_rgb(path)
+    h, w = image.shape[:2]
+    return to_tensor(image[: h - h % MULTIPLE, : w - w % MULTIPLE])
+
+
+def train(args) -> int:
+    torch.manual_seed(args.seed)
+    random.seed(args.seed)
+    train_set, val_set, kinds = samples(args.data, args.seed)
+    print(f"crt-detector: {len(train_set)} train / {len(val_set)} val images, kinds {kinds}", flush=True)
+    model = CorruptionDetector(len(kinds), args.width)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    # Clean frames are 1 in (kinds + 1): weight them up so a trivial "always corrupted" loses.
+    positive_share = sum(s[1] for s in train_set) / len(train_set)
+    pos_weight = torch.tensor((1 - positive_share) / positive_share)
+    cache = {path: load_image(path) for path, _, _ in train_set + val_set}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = (out / "train.log").open("a")
+    rng = random.Random(args.seed)
+    started = time.time()
+    for epoch in range(1, args.epochs + 1):
+        model.train()
+        order = list(range(len(train_set)))
+        rng.shuffle(order)
+        total = 0.0
+        for start in range(0, len(order), args.batch_size):
+            batch = [train_set[i] for i in order[start : start + args.batch_size]]
+            # Same-size batches: frames of one set share a size; group by shape.
+            by_shape: dict[tuple, list] = {}
+            for item in batch:
+                by_shape.setdefault(tuple(cache[item[0]].shape), []).append(item)
+            optimizer.zero_grad()
+            loss_sum = 0.0
+            for items in by_shape.values():
+                images = torch.stack([cache[p] for p, _, _ in items])
+                target = torch.tensor([t for _, t, _ in items])
+                kind = torch.tensor([k for _, _, k in items])
+                logit, kind_logits = model(images)
+                loss = nn.functional.binary_cross_entropy_with_logits(logit, target, pos_weight=pos_weight)
+                if (kind >= 0).any():
+                    loss = loss + 0.5 * nn.functional.cross_entropy(kind_logits[kind >= 0], kind[kind >= 0])
+                (loss * len(items) / len(batch)).backward()
+                loss_sum += float(loss) * len(items)
+            optimizer.step()
+            total += loss_sum
+        report = evaluate_torch(model, val_set, kinds, cache)
+        line = {
+            "epoch": epoch,
+            "loss": total / len(train_set),
+            "elapsed_min": round((time.time() - started) / 60, 1),
+            **report,
+        }
+        print(json.dumps(line), flush=True)
+        log.write(json.dumps(line) + "\n")
+        log.flush()
+        save_file(
+            model.state_dict(),
+            str(out / "detector.safetensors"),
+            metadata={
+                "kinds": ",".join(kinds),
+                "width": str(args.width),
+                "data": " ".join(args.data),
+                "epoch": str(epoch),
+            },
+        )
+    return 0
+
+
+@torch.no_grad()
+def evaluate_torch(model, val_set, kinds, cache, threshold: float = 0.5) -> dict:
+    model.eval()
+    scores = []
+    for path, _, _ in val_set:
+        logit, _ = model(cache[path][None])
+        scores.append(float(torch.sigmoid(logit)[0]))
+    return rates([(t, k) for _, t, k in val_set], scores, kinds, threshold)
+
+
+def rates(labels: list[tuple[float, int]], scores: list[float], kinds: list[str], threshold: float) -> dict:
+    """False-positive rate on clean frames and detection rate per corruption kind."""
+    clean = [s for (t, _), s in zip(labels, scores, strict=True) if t == 0]
+    result = {"clean_n": len(clean), "false_positive_rate": float(np.mean([s >= threshold for s in clean]))}
+    for index, kind in enumerate(kinds):
+        hits = [s >= threshold for (t, k), s in zip(labels, scores, strict=True) if t == 1 and k == index]
+        result[f"detect:{kind}"] = float(np.mean(hits)) if hits else None
+    return result
+
+
+def export(args) -> int:
+    state = load_file(args.checkpoint)
+    with open(args.checkpoint, "rb") as handle:
+        header_len = int.from_bytes(handle.read(8), "little")
+        meta = json.loads(handle.read(header_len)).get("__metadata__", {})
+    kinds = meta["kinds"].split(",")
+    model = CorruptionDetector(len(kinds), int(meta["width"]))
+    model.load_state_dict(state)
+    model.eval()
+    # eval() on the wrapper itself: the exporter takes the mode of the module it is given.
+    wrapper = ExportWrapper(model).eval()
+    example = torch.rand(1, 3, 128, 128, generator=torch.Generator().manual_seed(0))
+    torch.onnx.export(
+        wrapper,
+        (example,),
+        args.out,
+        input_names=["image"],
+        output_names=["score", "kind_logits"],
+        dynamic_axes={"image": {0: "N", 2: "H", 3: "W"}, "score": {0: "N"}, "kind_logits": {0: "N"}},
+        opset_version=17,
+        dynamo=False,
+    )
+    import onnx
+
+    graph = onnx.load(args.out)
+    for key, value in {
+        "crt.model_id": Path(args.out).stem,
+        "crt.detector.kinds": ",".join(kinds),
+        "crt.hw_multiple_of": str(MULTIPLE),
+        "crt.interface": "image float32 [N,3,H,W] in [0,1] -> score [N] (P corrupted), kind_logits [N,K]",
+        "crt.training_data": meta.get("data", ""),
+    }.items():
+        graph.metadata_props.add(key=key, value=value)
+    onnx.save(graph, args.out)
+
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(args.out, providers=["CPUExecutionProvider"])
+    probe = torch.rand(2, 3, 96, 160, generator=torch.Generator().manual_seed(1))
+    ours = session.run(None, {"image": probe.numpy()})
+    with torch.no_grad():
+        theirs = wrapper(probe)
+    diff = max(float(np.abs(a - b.numpy()).max()) for a, b in zip(ours, theirs, strict=True))
+    print(f"crt-detector: wrote {args.out}; parity onnxruntime vs PyTorch max abs diff {diff:.2e}")
+    return 0 if diff < 1e-4 else 1
+
+
+def evaluate_onnx(args) -> int:
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
+    kinds = session.get_modelmeta().custom_metadata_map["crt.detector.kinds"].split(",")
+    _, val_set, data_kinds = samples(args.data, args.seed)
+    labels, scores = [], []
+    for path, target, kind in val_set:
+        (score, _) = session.run(None, {"image": load_image(path)[None].numpy()})
+        labels.append((target, kinds.index(data_kinds[kind]) if kind >= 0 else -1))
+        scores.append(float(score[0]))
+    result = rates(labels, scores, kinds, args.threshold)
+    lines = [
+        f"Held-out frames (the 20 % validation episodes) of {' '.join(args.data)}; threshold {args.threshold}.",
+        f"Command: `crt-detector eval --model {args.model} --data {' '.join(args.data)}`",
+        "",
+        "| frames | detection rate | n |",
+        "|---|---|---|",
+    ]
+    for index, kind in enumerate(kinds):
+        n = sum(1 for t, k in labels if t == 1 and k == index)
+        if n:
+            lines.append(f"| {kind} | {result[f'detect:{kind}']:.3f} | {n} |")
+    lines.append(f"| clean (false-positive rate) | {result['false_positive_rate']:.3f} | {result['clean_n']} |")
+    table = "\n".join(lines) + "\n"
+    print(table)
+    if args.out:
+        Path(args.out).write_text(table)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="crt-detector", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train")
+    t.add_argument("--data", nargs="+", required=True, help="paired-set directories")
+    t.add_argument("--out", required=True)
+    t.add_argument("--epochs", type=int, default=8)
+    t.add_argument("--batch-size", type=int, default=16)
+    t.add_argument("--lr", type=float, default=2e-3)
+    t.add_argument("--width", type=int, default=16)
+    t.add_argument("--seed", type=int, default=0)
+    e = sub.add_parser("export")
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--out", required=True)
+    v = sub.add_parser("eval")
+    v.add_argument("--model", required=True)
+    v.add_argument("--data", nargs="+", required=True)
+    v.add_argument("--threshold", type=float, default=0.5)
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--out")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    return {"train": train, "export": export, "eval": evaluate_onnx}[args.command](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
