@@ -16,9 +16,9 @@ from PIL import Image
 from crt_models.detector import CorruptionDetector, export, train
 
 
-def test_any_multiple_of_32_gives_one_score_and_k_kind_logits():
+def test_any_multiple_of_4_gives_one_score_and_k_kind_logits():
     model = CorruptionDetector(kinds=5, width=8).eval()
-    for h, w in [(64, 64), (96, 160)]:
+    for h, w in [(64, 64), (120, 92)]:
         score, kinds = model(torch.rand(3, 3, h, w))
         assert score.shape == (3,) and kinds.shape == (3, 5)
 
@@ -74,7 +74,7 @@ def test_the_export_meets_crt_nodes_detector_contract(trained, tmp_path):
     assert [o.name for o in session.get_outputs()] == ["score", "kind_logits"]
     meta = session.get_modelmeta().custom_metadata_map
     assert meta["crt.detector.kinds"] == "centered-square"
-    assert meta["crt.hw_multiple_of"] == "32"
+    assert meta["crt.hw_multiple_of"] == "4"
     score, kinds = session.run(None, {"image": np.random.default_rng(1).random((2, 3, 64, 96), dtype=np.float32)})
     assert score.shape == (2,) and kinds.shape == (2, 1)
     assert ((score >= 0) & (score <= 1)).all()

@@ -7,7 +7,7 @@
 A small fully convolutional classifier (a stride-4 patch stem, three stride-2 conv blocks, global
 average and max pooling) with two heads: ``score``, the probability that the image carries a
 corruption, and ``kind_logits`` over the corruption kinds it was trained on. Global pooling makes
-it size-agnostic: crt-node runs it at the frame's own size (any multiple of 32). It trains on the
+it size-agnostic: crt-node runs it at the frame's own size (any multiple of 4). It trains on the
 same paired sets as the generator: every clean frame is a negative, every corrupted copy a
 positive labelled with its spec. The split is the generator's (by episode, 80/20, seeded), so the
 held-out numbers are on episodes the detector never saw.
@@ -32,7 +32,9 @@ from torch import nn
 
 from crt_models.data import load_rgb, read_pairs, split_pairs, to_tensor
 
-MULTIPLE = 32  # stem stride 4 x three stride-2 blocks
+# The stem's 4x4 stride-4 patches need sides that are multiples of 4; the padded stride-2 blocks
+# after it take any size.
+MULTIPLE = 4
 
 
 class CorruptionDetector(nn.Module):
@@ -132,7 +134,7 @@ def train(args) -> int:
                 if (kind >= 0).any():
                     loss = loss + 0.5 * nn.functional.cross_entropy(kind_logits[kind >= 0], kind[kind >= 0])
                 (loss * len(items) / len(batch)).backward()
-                loss_sum += float(loss) * len(items)
+                loss_sum += float(loss.detach()) * len(items)
             optimizer.step()
             total += loss_sum
         report = evaluate_torch(model, val_set, kinds, cache)
