@@ -297,6 +297,10 @@ pub struct Scratch {
     pub indices: Vec<usize>,
     pub sums: Vec<u32>,
     pub floats: Vec<f32>,
+    /// Motion blur's merged kernel.
+    pub taps: Vec<motion_blur::Tap>,
+    /// Gaussian noise's offsets for the current standard deviation.
+    pub noise: gaussian_noise::Offsets,
 }
 
 /// What one corruption needs besides the image.
@@ -345,7 +349,7 @@ impl Corruption {
         match *self {
             Self::Paper(Paper::CenteredSquare { side }) => centered_square::apply(image, side),
             Self::Paper(Paper::GaussianNoise { std }) => {
-                gaussian_noise::apply(image, std, key.per_step(salt))
+                gaussian_noise::apply(image, std, key.per_step(salt), scratch)
             }
             Self::Paper(Paper::HorizontalLines { fraction }) => {
                 horizontal_lines::apply(image, fraction, key.per_step(salt), scratch)
