@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup protos build run test test-rust test-python lint fixtures
+.PHONY: setup protos build run test test-rust test-python lint fixtures gallery
 
 setup:
 	scripts/setup.sh
@@ -30,3 +30,7 @@ lint:
 fixtures:
 	OMP_WAIT_POLICY=PASSIVE $(VENV)/bin/crt-export --random-init --preset tiny --seed 0 --size 64 \
 		--out services/crt-node/tests/fixtures/crt-tiny.onnx
+
+# docs/gallery/: every corruption on a Meta-World and a LIBERO-10 frame (renders both; ~2 min).
+gallery:
+	VENV=$(VENV) scripts/make-gallery.sh
