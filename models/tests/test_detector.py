@@ -34,13 +34,13 @@ def write_tiny_set(root: Path, episodes: int = 6, frames: int = 4, side: int = 6
             corrupted = clean.copy()
             corrupted[side // 4 : 3 * side // 4, side // 4 : 3 * side // 4] = 0
             for kind, image in (("clean", clean), ("corrupted", corrupted)):
-                path = root / kind / f"ep{episode}" / f"{step}.png"
+                path = root / kind / "tiny" / "task" / f"ep{episode}" / "cam" / f"{step}.png"
                 path.parent.mkdir(parents=True, exist_ok=True)
                 Image.fromarray(image).save(path)
             lines.append(
                 {
-                    "clean": f"clean/ep{episode}/{step}.png",
-                    "corrupted": f"corrupted/ep{episode}/{step}.png",
+                    "clean": f"clean/tiny/task/ep{episode}/cam/{step}.png",
+                    "corrupted": f"corrupted/tiny/task/ep{episode}/cam/{step}.png",
                     "spec": "centered-square",
                     "episode": episode,
                     "step": step,

@@ -9,8 +9,8 @@ average and max pooling) with two heads: ``score``, the probability that the ima
 corruption, and ``kind_logits`` over the corruption kinds it was trained on. Global pooling makes
 it size-agnostic: crt-node runs it at the frame's own size (any multiple of 4). It trains on the
 same paired sets as the generator: every clean frame is a negative, every corrupted copy a
-positive labelled with its spec. The split is the generator's (by episode, 80/20, seeded), so the
-held-out numbers are on episodes the detector never saw.
+positive labelled with its spec. The split is 80/20 by episode across all the sets given, seeded,
+so the held-out numbers are on episodes the detector never saw.
 
 ONNX contract (see services/crt-node/src/detector.rs): input ``image`` float32 [N,3,H,W] in [0,1],
 outputs ``score`` [N] and ``kind_logits`` [N,K], metadata ``crt.detector.kinds``.
@@ -30,7 +30,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from crt_models.data import load_rgb, read_pairs, split_pairs, to_tensor
+from crt_models.data import load_rgb, read_pairs, to_tensor
 
 # The stem's 4x4 stride-4 patches need sides that are multiples of 4; the padded stride-2 blocks
 # after it take any size.
@@ -77,15 +77,32 @@ class ExportWrapper(nn.Module):
         return torch.sigmoid(logit), kinds
 
 
+def episode_of(pair) -> str:
+    """`<benchmark>/<task>/<episode>` from a clean frame's path inside its set
+    (`clean/<benchmark>/<task>/ep<k>/<camera>/<step>.png`)."""
+    return "/".join(pair.clean.parts[-5:-2])
+
+
 def samples(roots: list[str], seed: int):
-    """(path, is_corrupted, kind) for train and validation, split by episode like the generator."""
+    """(path, is_corrupted, kind) for train and validation, 80/20 by episode, seeded."""
     pairs = [pair for root in roots for pair in read_pairs(root)]
-    train, val = split_pairs(pairs, 0.2, seed)
+    # Split by episode across all the sets: the sets share their clean frames, so a per-set split
+    # would show the detector, in validation, clean frames it trained on through another set.
+    episodes = sorted({episode_of(p) for p in pairs})
+    random.Random(seed).shuffle(episodes)
+    held_out = set(episodes[: max(1, round(0.2 * len(episodes)))])
+    train = [p for p in pairs if episode_of(p) not in held_out]
+    val = [p for p in pairs if episode_of(p) in held_out]
     kinds = sorted({p.corruption for p in pairs})
 
     def expand(subset):
-        cleans = sorted({str(p.clean) for p in subset})
-        return [(Path(c), 0.0, -1) for c in cleans] + [(p.corrupted, 1.0, kinds.index(p.corruption)) for p in subset]
+        # Each paired set carries its own copy of the clean frames: count every frame once, by
+        # its path inside its set.
+        cleans: dict[str, Path] = {}
+        for p in subset:
+            cleans.setdefault("/".join(p.clean.parts[-5:]), p.clean)
+        negatives = [(path, 0.0, -1) for _, path in sorted(cleans.items())]
+        return negatives + [(p.corrupted, 1.0, kinds.index(p.corruption)) for p in subset]
 
     return expand(train), expand(val), kinds
 
