@@ -26,6 +26,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -315,6 +316,8 @@ def merge(folders: list[Path], out: Path, label: str) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(log.name)
+    # A terminated evaluation still stops the nodes it started (the finally below).
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if args.merge:
         return merge(args.merge, args.out, args.label)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

@@ -23,24 +23,28 @@ from pathlib import Path
 import numpy as np
 
 
-def load_arrays(folder: Path) -> tuple[dict[str, np.ndarray], dict]:
-    meta = json.loads((folder / "collect.json").read_text())
-    parts = [np.load(path, allow_pickle=False) for path in sorted(folder.glob("*.npz"))]
+def load_arrays(folders: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
+    metas = [json.loads((folder / "collect.json").read_text()) for folder in folders]
+    if len({(m["size"], m["camera"]) for m in metas}) != 1:
+        raise SystemExit("crt-vla-train: the data folders differ in image size or camera")
+    parts = [np.load(path, allow_pickle=False) for folder in folders for path in sorted(folder.glob("*.npz"))]
     if not parts:
-        raise SystemExit(f"crt-vla-train: no .npz in {folder}; run crt-vla-collect first")
+        raise SystemExit(f"crt-vla-train: no .npz in {folders}; run crt-vla-collect first")
     arrays = {key: np.concatenate([p[key] for p in parts]) for key in ("image", "state", "action")}
+    meta = {**metas[0], "seeds": [m["seed"] for m in metas], "tasks": [t for m in metas for t in m["tasks"]]}
     return arrays, meta
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="crt-vla-train", description=__doc__.split("\n\n")[0])
-    parser.add_argument("data", type=Path)
+    parser.add_argument("data", type=Path, nargs="+", help="crt-vla-collect folders")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--epochs", type=int, default=14)
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--init", type=Path, help="start from this checkpoint's weights (fine-tuning)")
     parser.add_argument("--time-budget-min", type=float, default=None, help="stop after the epoch that passes it")
     args = parser.parse_args(argv)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -66,6 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     }
     config = default_config(camera, size, lr=args.lr)
     policy = CrtPixelPolicy(config)
+    if args.init:
+        from safetensors.torch import load_file
+
+        policy.load_state_dict(load_file(str(args.init / "model.safetensors")))
     policy.to(memory_format=torch.channels_last)
     preprocessor, postprocessor = make_crt_pixel_pre_post_processors(config, stats)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=args.lr, weight_decay=config.weight_decay)
@@ -78,8 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     image_key = f"observation.images.{camera}"
     args.out.mkdir(parents=True, exist_ok=True)
     log = (args.out / "train.jsonl").open("a")
-    print(f"crt-vla-train: {n} samples ({', '.join(t['task'] for t in meta['tasks'])}), "
-          f"{sum(p.numel() for p in policy.parameters())} params, {steps_per_epoch} steps/epoch", flush=True)
+    tasks = ", ".join(sorted({t["task"] for t in meta["tasks"]}))
+    print(f"crt-vla-train: {n} samples ({tasks}), {sum(p.numel() for p in policy.parameters())} params, "
+          f"init {args.init or 'random'}, {steps_per_epoch} steps/epoch", flush=True)
     generator = torch.Generator().manual_seed(args.seed)
     start = time.monotonic()
     for epoch in range(1, args.epochs + 1):
