@@ -34,6 +34,7 @@ KEYS = [
     "connect/retry",
     "scouting/multicast/enabled",
     "scouting/gossip/enabled",
+    "transport/link/rx/max_message_size",
 ]
 
 

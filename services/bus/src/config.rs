@@ -15,6 +15,11 @@ use anyhow::{Context, Result};
 /// The rendezvous port of the loopback default (Zenoh's usual port).
 pub const DEFAULT_PORT: u16 = 7447;
 
+/// The transport's cap on one message, in bytes, in the loopback default and every shipped
+/// config: the same as the decode limit [`crate::Limits::max_payload_bytes`], so an oversized
+/// frame is refused by the transport before it is reassembled in memory.
+pub const MAX_MESSAGE_SIZE: usize = 64 << 20;
+
 /// Which form of the loopback default a node runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LoopbackRole {
@@ -143,6 +148,9 @@ pub fn loopback_config(port: u16, role: LoopbackRole) -> Result<zenoh::Config> {
                 retry: {{ period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5 }},
             }},
             scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: true }} }},
+            // The transport's frame-size cap (zenoh's default is 1 GiB): a larger message is
+            // dropped on receipt before reassembly. Equal to Limits::max_payload_bytes.
+            transport: {{ link: {{ rx: {{ max_message_size: {MAX_MESSAGE_SIZE} }} }} }},
         }}"#
     );
     zenoh::Config::from_json5(&json5)
@@ -173,6 +181,7 @@ mod tests {
         "connect/retry",
         "scouting/multicast/enabled",
         "scouting/gossip/enabled",
+        "transport/link/rx/max_message_size",
     ];
 
     #[test]
@@ -211,6 +220,26 @@ mod tests {
                 config.get_json("scouting/multicast/enabled").unwrap(),
                 "false"
             );
+        }
+    }
+
+    #[test]
+    fn the_transport_caps_messages_at_the_decode_limit() {
+        assert_eq!(MAX_MESSAGE_SIZE, crate::Limits::default().max_payload_bytes);
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/zenoh");
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|ext| ext == "json5") {
+                let config = zenoh::Config::from_file(&path).unwrap();
+                assert_eq!(
+                    config
+                        .get_json("transport/link/rx/max_message_size")
+                        .unwrap(),
+                    MAX_MESSAGE_SIZE.to_string(),
+                    "{} does not cap messages",
+                    path.display()
+                );
+            }
         }
     }
 

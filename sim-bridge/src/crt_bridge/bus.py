@@ -28,6 +28,9 @@ from crt_bridge.wire import Action, Frame
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 7447
+# The transport drops a message larger than this on receipt, before reassembling it (zenoh's
+# default is 1 GiB); the same as the decode limit, DEFAULT_LIMITS.max_payload_bytes.
+MAX_MESSAGE_SIZE = DEFAULT_LIMITS.max_payload_bytes
 
 T = TypeVar("T", Frame, Action)
 
@@ -66,6 +69,8 @@ def loopback_config(port: int = DEFAULT_PORT, role: str = JOINER) -> zenoh.Confi
                     "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5},
                 },
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+                # The transport's frame-size cap, equal to the decode limit (see MAX_MESSAGE_SIZE).
+                "transport": {"link": {"rx": {"max_message_size": MAX_MESSAGE_SIZE}}},
             }
         )
     )
