@@ -62,8 +62,9 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-/// Criterion's mean estimate (ns) of `group/id`, if that benchmark ran.
-fn mean_ns(root: &std::path::Path, group: &str, id: &str) -> Option<f64> {
+/// Criterion's median estimate (ns) of `group/id`, if that benchmark ran: on a loaded machine
+/// the median resists the slow outliers that pull the mean.
+fn median_ns(root: &std::path::Path, group: &str, id: &str) -> Option<f64> {
     // Criterion turns characters it deems unsafe in file names (':' and ',') into '_'.
     let dir: String = id
         .chars()
@@ -78,7 +79,7 @@ fn mean_ns(root: &std::path::Path, group: &str, id: &str) -> Option<f64> {
     let path = root.join(group).join(dir).join("new/estimates.json");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
-    json["mean"]["point_estimate"].as_f64()
+    json["median"]["point_estimate"].as_f64()
 }
 
 fn ratio_table() {
@@ -86,7 +87,7 @@ fn ratio_table() {
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target"));
     let root = target.join("criterion");
-    println!("\nns per frame, and ratio to memcpy of the same frame:");
+    println!("\nns per frame (criterion's median), and ratio to memcpy of the same frame:");
     println!(
         "{:<24} {:>22} {:>22} {:>22}",
         "corruption", "224²", "360²", "480²"
@@ -97,8 +98,8 @@ fn ratio_table() {
             .map(|side| {
                 let group = side.to_string();
                 match (
-                    mean_ns(&root, &group, &spec),
-                    mean_ns(&root, &group, "memcpy"),
+                    median_ns(&root, &group, &spec),
+                    median_ns(&root, &group, "memcpy"),
                 ) {
                     (Some(ns), Some(copy)) => format!("{ns:>12.0} ({:>6.1}x)", ns / copy),
                     _ => "-".into(),

@@ -4,14 +4,14 @@
 //! independently for every pixel and channel, added, rounded and clipped to [0, 255]. It is
 //! drawn afresh each step, as real sensor noise is.
 //!
-//! How it is drawn (a table method): a noise value is the standard normal quantile at one of
-//! 2^16 equally likely levels, `Φ⁻¹((i + ½) / 2^16)`, picked by 16 bits of the step's stream, so
-//! one 64-bit draw serves four bytes and no transcendental function runs per pixel. The levels,
-//! already scaled by `std · 255` and rounded, are a table of 2^16 `i16` offsets, built once per
-//! standard deviation (kept in [`Scratch`], about a millisecond) and mirrored so the noise is
-//! exactly zero-mean. The distribution is the normal one truncated at ±4.33 σ (the outer levels;
-//! a tail of probability 1.5·10⁻⁵ beyond them) and resolved to 4·10⁻⁵ σ near the mean, far finer
-//! than the rounding to whole intensity levels that follows.
+//! How it is drawn (a table method): a noise value is the standard normal quantile at one of 2^16
+//! equally likely levels, `Φ⁻¹((i + ½) / 2^16)`, picked by 16 bits of the step's stream, so one
+//! 64-bit draw serves four bytes and no transcendental function runs per pixel. The levels, already
+//! scaled by `std · 255` and rounded, are a table of 2^16 `i16` offsets, built once per standard
+//! deviation (kept in [`Scratch`]; 2^15 quantile evaluations) and mirrored so the noise is exactly
+//! zero-mean. The distribution is the normal one truncated at ±4.33 σ (the outer levels; a tail of
+//! probability 1.5·10⁻⁵ beyond them) and resolved to 4·10⁻⁵ σ near the mean, far finer than the
+//! rounding to whole intensity levels that follows.
 
 use std::fmt;
 
