@@ -12,7 +12,8 @@ VENV=${VENV:-.venv}
 
 # --- system packages -------------------------------------------------------------------------
 # EGL/OSMesa: headless MuJoCo rendering for the simulator bridges.
-APT_PACKAGES=(libegl1 libegl-mesa0 libgbm1 libgl1-mesa-dri libopengl0 libosmesa6)
+# openssl: deploy/tls/make-certs.sh (the TLS/access-control test makes its certificates with it).
+APT_PACKAGES=(libegl1 libegl-mesa0 libgbm1 libgl1-mesa-dri libopengl0 libosmesa6 openssl)
 if [[ -z "${CRT_SKIP_APT:-}" ]]; then
   missing=()
   for package in "${APT_PACKAGES[@]}"; do
