@@ -310,7 +310,29 @@ def merge(folders: list[Path], out: Path, label: str) -> int:
     sections = [f"## {folder.name} ({', '.join(run['tasks'])})\n\n" + (folder / "latency.md").read_text()
                 for folder, run in zip(folders, runs, strict=True) if (folder / "latency.md").exists()]
     (out / "latency.md").write_text("# Per-hop latency, per run\n\n" + "\n".join(sections))
+    gallery(folders, names, out / "frames.png")
     return 0
+
+
+def gallery(folders: list[Path], names: list[str], path: Path) -> None:
+    """One row per run, one column per condition: the frame each policy saw (``--frames-step``)."""
+    from PIL import Image, ImageDraw
+
+    rows = [[folder / "frames" / f"{name.replace(':', '_')}-corner2.png" for name in names] for folder in folders]
+    if not any(p.exists() for row in rows for p in row):
+        return
+    side, label = 120, 14
+    sheet = Image.new("RGB", (side * len(names), (side + label) * len(rows) + label), "white")
+    draw = ImageDraw.Draw(sheet)
+    for c, name in enumerate(names):
+        draw.text((c * side + 2, 1), name.replace("horizontal-lines", "lines").replace("gaussian-noise", "noise"),
+                  fill="black")
+    for r, row in enumerate(rows):
+        for c, frame in enumerate(row):
+            if frame.exists():
+                sheet.paste(Image.open(frame).resize((side, side)), (c * side, label + r * (side + label)))
+        draw.text((2, label + r * (side + label) + side), folders[r].name, fill="black")
+    sheet.save(path)
 
 
 def main(argv: list[str] | None = None) -> int:

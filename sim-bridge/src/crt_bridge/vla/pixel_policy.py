@@ -230,11 +230,13 @@ def save_checkpoint(policy: CrtPixelPolicy, preprocessor, postprocessor, out) ->
     postprocessor.save_pretrained(out)
 
 
-def random_checkpoint(out, *, camera: str = "corner2", size: int = 120, seed: int = 0) -> None:
-    """A seeded, untrained checkpoint with unit statistics: for tests of the loading path and the bus."""
+def random_checkpoint(out, *, camera: str = "corner2", size: int = 120, seed: int = 0, state_dim: int = 4,
+                      action_dim: int = 4) -> None:
+    """A seeded, untrained checkpoint with unit statistics: for tests of the loading path and the bus
+    (LIBERO's shape: ``camera="agentview", state_dim=8, action_dim=7``)."""
     torch.manual_seed(seed)
-    config = default_config(camera, size)
+    config = default_config(camera, size, state_dim=state_dim, action_dim=action_dim)
     policy = CrtPixelPolicy(config)
-    stats = {OBS_STATE: {"mean": torch.zeros(4), "std": torch.ones(4)},
-             ACTION: {"mean": torch.zeros(4), "std": torch.ones(4)}}
+    stats = {OBS_STATE: {"mean": torch.zeros(state_dim), "std": torch.ones(state_dim)},
+             ACTION: {"mean": torch.zeros(action_dim), "std": torch.ones(action_dim)}}
     save_checkpoint(policy, *make_crt_pixel_pre_post_processors(config, stats), out)
