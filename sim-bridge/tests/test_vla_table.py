@@ -47,3 +47,23 @@ def test_table_rows_and_markdown_layout():
     assert "**80.0%** | --" in plain  # the baseline has no Δ; the better SR of a column is bold
     assert "**60.0%** | -25.00%" in crt and "40.0% | -50.00%" in plain
     assert plain.count("n/a") == 8  # four corruptions not run: SR and Δ each
+
+
+def test_a_gated_run_adds_its_own_row_against_the_same_clean_baseline():
+    rates = {"clean": 80.0, "clean+crt": 60.0, "water-drops": 40.0, "water-drops+crt": 50.0}
+    gated = {"clean+crt": 80.0, "water-drops+crt": 60.0}
+    table = markdown_table(rates, benchmark="Meta-World", model="p", gated=gated)
+    lines = table.splitlines()
+    assert [line.split(" | ")[1] for line in lines[2:]] == ["p", "p + CRT", "p + CRT (gated)"]
+    gated_cells = lines[4].split(" | ")
+    # Baseline column: the gated clean run ties the plain baseline (both bold), Δ 0 against it.
+    assert gated_cells[2:4] == ["**80.0%**", "+0.00%"]
+    assert lines[2].split(" | ")[2] == "**80.0%**"
+    # Water drops is the last column: 60 % beats 40 % and 50 %, Δ (60 - 80) / 80.
+    assert gated_cells[-2:] == ["**60.0%**", "-25.00% |"]
+    assert "**" not in lines[3].split(" | ")[-2]
+
+
+def test_without_a_gated_run_the_table_keeps_two_rows():
+    table = markdown_table({"clean": 50.0}, benchmark="Meta-World", model="p")
+    assert len(table.splitlines()) == 4

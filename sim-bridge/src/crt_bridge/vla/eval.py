@@ -108,9 +108,20 @@ class Graph:
         if a.needs_crt and query(self.session, CRT_HEALTH, timeout=1.0) is None:
             if not Path(a.model).is_file():
                 raise EvalError(f"CRT model {a.model} not found (train/export it, see models/README, or pass --model)")
+            gate = []
+            if a.gate == "detect":
+                if not Path(a.detector).is_file():
+                    raise EvalError(f"detector {a.detector} not found (see models/README, or pass --detector)")
+                gate = ["--gate", "detect", "--detector", str(a.detector), "--threshold", str(a.threshold)]
             p = self._spawn("crt-node", [self.binary("crt-node"), "--model", str(a.model),
-                                         "--threads", str(a.crt_threads), *bus])
+                                         "--threads", str(a.crt_threads), *gate, *bus])
             wait_answer(self.session, CRT_HEALTH, p, 60, "crt-node")
+        if a.needs_crt:
+            # A crt-node that was already running decides the gate: make sure it is the one asked for.
+            health = json.loads(query(self.session, CRT_HEALTH, timeout=2.0) or b"{}")
+            if health.get("gate", "always") != a.gate:
+                raise EvalError(f"the running crt-node gates {health.get('gate')!r}, not {a.gate!r}: stop it or "
+                                "run on another --zenoh-port")
         if query(self.session, VLA_CONFIG, timeout=1.0) is None:
             argv = [sys.executable, "-m", "crt_bridge.vla.node", "--policy.path", str(a.policy_path),
                     "--input-key", keys.CAM_RAW, *bus]
@@ -200,6 +211,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--policy.path", dest="policy_path", default=str(REPO / "sim-bridge/checkpoints/metaworld-pixel"))
     p.add_argument("--model", default=str(REPO / "models/metaworld.onnx"), help="CRT generator for crt-node")
     p.add_argument("--crt-threads", type=int, default=1)
+    p.add_argument("--gate", choices=["always", "detect"], default="always",
+                   help="crt-node's gate for the +crt conditions: restore every frame, or only what the detector flags")
+    p.add_argument("--detector", default=str(REPO / "models/detector-metaworld.onnx"), help="with --gate detect")
+    p.add_argument("--threshold", type=float, default=0.5, help="with --gate detect")
+    p.add_argument("--gated-from", type=Path,
+                   help="a crt-eval output folder run with --gate detect: its +crt rates become the table's gated row")
     p.add_argument("--size", type=int, default=128, help="camera side in pixels (the CRT's and the policy's)")
     p.add_argument("--camera", action="append")
     p.add_argument("--max-steps", type=int, help="cap per episode (default: the task's limit)")
@@ -253,9 +270,20 @@ def progress(total: int, disabled: bool):
     return tqdm(total=total, unit="ep", dynamic_ncols=True)
 
 
-def write_outputs(out: Path, results: dict, latencies: HopLatencies, benchmark: str, label: str) -> str:
+def gated_rates(folder: Path | None) -> dict[str, float | None] | None:
+    """The ``+crt`` success rates of a run made with ``--gate detect``."""
+    if folder is None:
+        return None
+    run = json.loads((folder / "results.json").read_text())
+    if run.get("gate") != "detect":
+        raise EvalError(f"{folder}/results.json was not run with --gate detect")
+    return {c["name"]: c["success_rate"] for c in run["conditions"] if c["restored"]}
+
+
+def write_outputs(out: Path, results: dict, latencies: HopLatencies, benchmark: str, label: str,
+                  gated_from: Path | None = None) -> str:
     rates = {c["name"]: c["success_rate"] for c in results["conditions"]}
-    table = markdown_table(rates, benchmark=benchmark, model=label)
+    table = markdown_table(rates, benchmark=benchmark, model=label, gated=gated_rates(gated_from))
     per_task = []
     for task in results["tasks"]:
         task_rates = {c["name"]: c["per_task"].get(task) for c in results["conditions"]}
@@ -279,7 +307,7 @@ def write_outputs(out: Path, results: dict, latencies: HopLatencies, benchmark: 
     return table
 
 
-def merge(folders: list[Path], out: Path, label: str) -> int:
+def merge(folders: list[Path], out: Path, label: str, gated_from: Path | None = None) -> int:
     """One results.json/table from several runs of the same conditions over disjoint tasks (e.g. one
     crt-eval per task in parallel, each on its own bus)."""
     runs = [json.loads((folder / "results.json").read_text()) for folder in folders]
@@ -305,7 +333,7 @@ def merge(folders: list[Path], out: Path, label: str) -> int:
         })
     out.mkdir(parents=True, exist_ok=True)
     benchmark = "LIBERO-10" if merged["tasks"][0].startswith("libero_10/") else "Meta-World"
-    print(write_outputs(out, merged, HopLatencies(), benchmark, label))
+    print(write_outputs(out, merged, HopLatencies(), benchmark, label, gated_from))
     # Per-hop latency stays per run (each had its own bus and its own share of the CPU).
     sections = [f"## {folder.name} ({', '.join(run['tasks'])})\n\n" + (folder / "latency.md").read_text()
                 for folder, run in zip(folders, runs, strict=True) if (folder / "latency.md").exists()]
@@ -341,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     # A terminated evaluation still stops the nodes it started (the finally below).
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if args.merge:
-        return merge(args.merge, args.out, args.label)
+        return merge(args.merge, args.out, args.label, args.gated_from)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         tasks = resolve_tasks(args.task, args.benchmark)
@@ -357,7 +385,9 @@ def main(argv: list[str] | None = None) -> int:
     results = {"command": " ".join(["crt-eval", *(argv if argv is not None else sys.argv[1:])]),
                "tasks": tasks, "episodes_per_task": args.episodes, "seed": args.seed,
                "corruption_seed": args.corruption_seed, "size": args.size, "policy": str(args.policy_path),
-               "model": str(args.model), "started_unix_ns": now_unix_ns(), "conditions": []}
+               "model": str(args.model), "gate": args.gate,
+               "detector": str(args.detector) if args.gate == "detect" else None,
+               "started_unix_ns": now_unix_ns(), "conditions": []}
     done: dict[str, dict] = {}
     if args.resume and (args.out / "results.json").exists():
         done = {c["name"]: c for c in json.loads((args.out / "results.json").read_text())["conditions"]}
@@ -415,7 +445,7 @@ def main(argv: list[str] | None = None) -> int:
                 "steps": steps, "wall_s": round(wall, 1), "steps_per_s": steps / wall if wall else 0.0,
                 "hop_chains": dict(actions.chains), "latency": actions.latencies.summary(), "episodes": episodes,
             })
-            write_outputs(args.out, results, total_latency, benchmark, args.label)
+            write_outputs(args.out, results, total_latency, benchmark, args.label, args.gated_from)
         bar.close()
     except EvalError as err:
         print(f"crt-eval: {err}", file=sys.stderr)

@@ -89,19 +89,28 @@ def _delta_cell(value: float | None, is_baseline: bool) -> str:
     return "n/a" if value is None else f"{value:+.2f}%"
 
 
-def markdown_table(rates: dict[str, float | None], *, benchmark: str, model: str) -> str:
-    """Table I's layout: a ``model`` row and a ``model + CRT`` row."""
+def markdown_table(rates: dict[str, float | None], *, benchmark: str, model: str,
+                   gated: dict[str, float | None] | None = None) -> str:
+    """Table I's layout: a ``model`` row and a ``model + CRT`` row, and, given the ``+crt`` rates of
+    a run through crt-node's detect gate, a ``model + CRT (gated)`` row (Δ against the same clean
+    baseline). The best SR of each column is bold."""
     rows = table_rows(rates)
+    if gated is not None:
+        gated_rows = table_rows({**gated, "clean": rates.get("clean")})
+        rows["gated"] = gated_rows["crt"]
     headers = ["Baseline"] + [title for _, title in PAPER_CORRUPTIONS]
     lines = [
         "| Benchmark | Model | " + " | ".join(f"{h} SR | {h} Δ" for h in headers) + " |",
         "|---|---|" + "---:|---:|" * len(headers),
     ]
-    for label, key, other in ((model, "plain", "crt"), (f"{model} + CRT", "crt", "plain")):
+    labels = {"plain": model, "crt": f"{model} + CRT", "gated": f"{model} + CRT (gated)"}
+    for key, label in labels.items():
+        if key not in rows:
+            continue
         cells = []
         for column, (sr, d) in enumerate(rows[key]):
-            rival = rows[other][column][0]
-            bold = sr is not None and (rival is None or sr >= rival)
+            rivals = [rows[other][column][0] for other in rows if other != key]
+            bold = sr is not None and all(rival is None or sr >= rival for rival in rivals)
             cells += [_cell(sr, bold), _delta_cell(d, key == "plain" and column == 0)]
         lines.append(f"| {benchmark} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
