@@ -55,15 +55,27 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("pairs")
     write_tiny_set(root)
     out = tmp_path_factory.mktemp("run")
-    train(Namespace(data=[str(root)], out=str(out), epochs=6, batch_size=8, lr=3e-3, width=8, seed=0))
+    train(
+        Namespace(
+            data=[str(root)],
+            out=str(out),
+            epochs=6,
+            batch_size=8,
+            lr=3e-3,
+            width=8,
+            seed=0,
+            scales=[56, 64],
+            scales_val=[64],
+        )
+    )
     return out
 
 
 def test_training_separates_clean_from_corrupted(trained):
     log = [json.loads(line) for line in (trained / "train.log").read_text().splitlines()]
     assert log[-1]["loss"] < log[0]["loss"]
-    assert log[-1]["detect:centered-square"] == 1.0
-    assert log[-1]["false_positive_rate"] == 0.0
+    assert log[-1]["detect:centered-square@64"] == 1.0
+    assert log[-1]["false_positive_rate@64"] == 0.0
 
 
 def test_the_export_meets_crt_nodes_detector_contract(trained, tmp_path):

@@ -143,7 +143,7 @@ def train(args) -> int:
             optimizer.zero_grad()
             loss_sum = 0.0
             for items in by_shape.values():
-                images = torch.stack([cache[p] for p, _, _ in items])
+                images = rescale(torch.stack([cache[p] for p, _, _ in items]), rng.choice(args.scales))
                 target = torch.tensor([t for _, t, _ in items])
                 kind = torch.tensor([k for _, _, k in items])
                 logit, kind_logits = model(images)
@@ -154,7 +154,10 @@ def train(args) -> int:
                 loss_sum += float(loss.detach()) * len(items)
             optimizer.step()
             total += loss_sum
-        report = evaluate_torch(model, val_set, kinds, cache)
+        report = {}
+        for side in args.scales_val:
+            scores = evaluate_torch(model, val_set, kinds, cache, side=side)
+            report.update({f"{key}@{side}": value for key, value in scores.items()})
         line = {
             "epoch": epoch,
             "loss": total / len(train_set),
@@ -178,11 +181,20 @@ def train(args) -> int:
 
 
 @torch.no_grad()
-def evaluate_torch(model, val_set, kinds, cache, threshold: float = 0.5) -> dict:
+def rescale(images: torch.Tensor, side: int) -> torch.Tensor:
+    """Bilinear resize to side x side (no antialiasing, like crt-node's resize): the detector must
+    not depend on the exact frame size it was trained at."""
+    if images.shape[-2:] == (side, side):
+        return images
+    return torch.nn.functional.interpolate(images, size=(side, side), mode="bilinear", align_corners=False)
+
+
+def evaluate_torch(model, val_set, kinds, cache, threshold: float = 0.5, side: int | None = None) -> dict:
     model.eval()
     scores = []
     for path, _, _ in val_set:
-        logit, _ = model(cache[path][None])
+        image = cache[path][None]
+        logit, _ = model(rescale(image, side) if side else image)
         scores.append(float(torch.sigmoid(logit)[0]))
     return rates([(t, k) for _, t, k in val_set], scores, kinds, threshold)
 
@@ -286,6 +298,18 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--lr", type=float, default=2e-3)
     t.add_argument("--width", type=int, default=16)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument(
+        "--scales",
+        type=lambda v: [int(x) for x in v.split(",")],
+        default=[104, 112, 120, 128, 144],
+        help="frame sides each batch is resized to at random (scale robustness)",
+    )
+    t.add_argument(
+        "--scales-val",
+        type=lambda v: [int(x) for x in v.split(",")],
+        default=[120, 128],
+        help="sides the validation frames are scored at",
+    )
     e = sub.add_parser("export")
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--out", required=True)
