@@ -11,7 +11,7 @@ CONDITIONS=clean+crt,centered-square+crt,gaussian-noise:0.2+crt,horizontal-lines
 export HF_HUB_OFFLINE=1 OMP_WAIT_POLICY=PASSIVE
 port=17811
 pids=()
-for gate in always detect; do
+for gate in ${GATES:-always detect}; do
   for task in button-press-topdown-v3 handle-press-v3 coffee-button-v3; do
     .venv/bin/crt-eval --task "$task" --episodes "$EPISODES" --seed 0 --size 120 --max-steps 150 \
       --policy.path sim-bridge/checkpoints/metaworld-pixel --model models/metaworld-128.onnx \
@@ -22,7 +22,7 @@ for gate in always detect; do
   done
 done
 wait "${pids[@]}"
-for gate in always detect; do
+for gate in ${GATES:-always detect}; do
   .venv/bin/crt-eval --merge "$OUT/$gate/button-press-topdown-v3" "$OUT/$gate/handle-press-v3" \
     "$OUT/$gate/coffee-button-v3" --out "$OUT/$gate"
 done

@@ -129,6 +129,7 @@ def train(args) -> int:
     log = (out / "train.log").open("a")
     rng = random.Random(args.seed)
     started = time.time()
+    best = float("-inf")
     for epoch in range(1, args.epochs + 1):
         model.train()
         order = list(range(len(train_set)))
@@ -167,6 +168,13 @@ def train(args) -> int:
         print(json.dumps(line), flush=True)
         log.write(json.dumps(line) + "\n")
         log.flush()
+        # Keep the epoch that is right at every validated size: its worst false-positive rate
+        # across sizes first (a detector firing on clean frames at one size makes the gate useless
+        # there), then its mean detection rate.
+        quality = selection_score(report)
+        if quality <= best:
+            continue
+        best = quality
         save_file(
             model.state_dict(),
             str(out / "detector.safetensors"),
@@ -175,12 +183,21 @@ def train(args) -> int:
                 "width": str(args.width),
                 "data": " ".join(args.data),
                 "epoch": str(epoch),
+                "selection": json.dumps(report),
             },
         )
     return 0
 
 
 @torch.no_grad()
+def selection_score(report: dict) -> float:
+    """Higher is better: 1 - worst false-positive rate, plus the mean detection rate over kinds and
+    sizes (each in [0, 1]), so no false positives come first and detection second."""
+    fprs = [v for k, v in report.items() if k.startswith("false_positive_rate")]
+    hits = [v for k, v in report.items() if k.startswith("detect:") and v is not None]
+    return 2.0 * (1.0 - max(fprs)) + (sum(hits) / len(hits) if hits else 0.0)
+
+
 def rescale(images: torch.Tensor, side: int) -> torch.Tensor:
     """Bilinear resize to side x side (no antialiasing, like crt-node's resize): the detector must
     not depend on the exact frame size it was trained at."""
