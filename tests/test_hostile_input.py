@@ -62,11 +62,12 @@ def health(session, timeout: float = 20.0) -> dict:
 
 
 def exchange(publisher: HopPublisher, output: LatestSubscriber, step: int, timeout: float = 30.0) -> Frame:
-    """Publishes good frames of ``step`` until one comes out (discovery may eat the first)."""
+    """Publishes good frames of ``step`` until one comes out (discovery may eat the first). Each
+    try waits long enough that a loaded machine's slow restore is not mistaken for a lost frame."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         publisher.publish(good(step), now_unix_ns())
-        received = output.recv(timeout=0.5)
+        received = output.recv(timeout=3.0)
         if received is not None:
             assert received.message.step == step
             return received.message
@@ -79,6 +80,9 @@ def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_b
     publisher = HopPublisher(session, "robot/cam/corrupted", "sim")
     output = LatestSubscriber.frames(session, "robot/cam/restored")
     exchange(publisher, output, 0)
+    # A second try of step 0 may still be on its way out: let it land before taking stock.
+    while output.recv(timeout=1.0) is not None:
+        pass
     before = health(session)["frames"]
     for kind, payload in hostile():
         publisher.publish_raw(payload)
@@ -90,7 +94,8 @@ def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_b
             assert node.poll() is None, f"crt-node died on {kind}: {node.stderr.read()[-2000:]}"
             assert time.monotonic() < deadline, f"{kind} never counted: {health(session)}"
             time.sleep(0.05)
-    assert output.recv(timeout=0.5) is None, "a hostile payload produced a restored frame"
+    late = output.recv(timeout=0.5)
+    assert late is None or late.message.step == 0, "a hostile payload produced a restored frame"
     assert exchange(publisher, output, 99).step == 99
     after = health(session)["frames"]
     expected = [kind for kind, _ in hostile() if kind]
@@ -99,7 +104,8 @@ def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_b
         assert after["rejected_by_kind"][kind] - before["rejected_by_kind"].get(kind, 0) == 1, (kind, after)
     assert "payload_too_large" not in after["rejected_by_kind"], "the over-cap payload reached the node"
     # in counts arrivals: the hostile payloads that reached the node and the good frame(s) after.
-    assert after["in"] - before["in"] == after["rejected"] - before["rejected"] + after["out"] - before["out"], after
+    accounted = sum(after[k] - before[k] for k in ("rejected", "out", "dropped"))
+    assert after["in"] - before["in"] == accounted, after
     assert node.poll() is None
 
 
