@@ -61,9 +61,11 @@ pub async fn run(args: Args) -> Result<()> {
                 // Inference is CPU-bound and synchronous: keep it off the async workers' backs.
                 let outcome = tokio::task::block_in_place(|| restorer.restore(&mut frame));
                 let inference_us = started.elapsed().as_micros() as u64;
-                publisher.publish(&mut frame, received.recv_unix_ns).await?;
+                // Counted before the put, so whoever receives the frame and then asks for health
+                // sees it counted; the hop time runs from receipt to the moment of sending.
                 let hop_us = now_unix_ns().saturating_sub(received.recv_unix_ns) / 1_000;
                 health.record(inference_us, hop_us, outcome.failed_images, outcome.passed_images);
+                publisher.publish(&mut frame, received.recv_unix_ns).await?;
             }
             () = &mut shutdown => break,
         }
