@@ -52,17 +52,23 @@ def step_through(publisher, frames: FailoverFrames, episode: int, steps: range, 
     return sources
 
 
+def failover_rig(session, *, primary_timeout: float, policy: str):
+    """The simulator side (publishing corrupted frames) and a consumer preferring restored ones."""
+    corrupted = HopPublisher(session, "test/corrupted", "sim")
+    frames = FailoverFrames(
+        LatestSubscriber.frames(session, "test/restored"),
+        LatestSubscriber.frames(session, "test/corrupted"),
+        primary_timeout=primary_timeout,
+        policy=policy,
+    )
+    return corrupted, frames
+
+
 def test_crt_node_dies_the_consumer_falls_back_and_the_node_rejoins(port, rust_bin, spawn):
     node = start_crt_node(spawn, rust_bin, port)
     session = open_session(port=port)
     try:
-        corrupted = HopPublisher(session, "test/corrupted", "sim")
-        frames = FailoverFrames(
-            LatestSubscriber.frames(session, "test/restored"),
-            LatestSubscriber.frames(session, "test/corrupted"),
-            primary_timeout=0.5,
-            policy=FALLBACK,
-        )
+        corrupted, frames = failover_rig(session, primary_timeout=0.5, policy=FALLBACK)
         wait_for_crt_node(session, node)
         # Healthy: every step restored.
         assert step_through(corrupted, frames, 0, range(0, 5), timeout=20) == ["restored"] * 5
@@ -94,13 +100,7 @@ def test_crt_node_dies_the_consumer_falls_back_and_the_node_rejoins(port, rust_b
 def test_hold_waits_for_the_restored_frame_instead(port, rust_bin, spawn):
     session = open_session(port=port)
     try:
-        corrupted = HopPublisher(session, "test/corrupted", "sim")
-        frames = FailoverFrames(
-            LatestSubscriber.frames(session, "test/restored"),
-            LatestSubscriber.frames(session, "test/corrupted"),
-            primary_timeout=0.3,
-            policy=HOLD,
-        )
+        corrupted, frames = failover_rig(session, primary_timeout=0.3, policy=HOLD)
         # No crt-node yet: holding means no frame, not a corrupted one.
         corrupted.publish(synthetic_frame(0, 32, 32, ["corner2"]), now_unix_ns())
         assert frames.recv(0, 0, timeout=1.0) is None
