@@ -18,8 +18,23 @@ from crt_models.train import TRAIN_PRESETS, psnr, train
 @pytest.fixture(scope="module")
 def tiny_pairs(tmp_path_factory):
     out = tmp_path_factory.mktemp("pairs")
-    assert make_pairs(["--synthetic", "40", "--size", "32", "--engine", "python", "--out", str(out),
-                       "--corruptions", "centered-square;horizontal-lines:0.5"]) == 0
+    assert (
+        make_pairs(
+            [
+                "--synthetic",
+                "40",
+                "--size",
+                "32",
+                "--engine",
+                "python",
+                "--out",
+                str(out),
+                "--corruptions",
+                "centered-square;horizontal-lines:0.5",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -45,8 +60,17 @@ def test_reads_sim_bridge_pairs_jsonl(tmp_path):
             for root in (clean_dir, out / "corrupted"):
                 (root / rel).parent.mkdir(parents=True, exist_ok=True)
                 Image.fromarray(np.full((16, 16, 3), ep * 10, np.uint8)).save(root / rel)
-            rows.append({"task": "reach-v3", "episode": ep, "step": step, "camera": "corner2",
-                         "clean": f"../clean/{rel}", "corrupted": f"corrupted/{rel}", "spec": "water-drops"})
+            rows.append(
+                {
+                    "task": "reach-v3",
+                    "episode": ep,
+                    "step": step,
+                    "camera": "corner2",
+                    "clean": f"../clean/{rel}",
+                    "corrupted": f"corrupted/{rel}",
+                    "spec": "water-drops",
+                }
+            )
     (out / "pairs.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
     pairs = read_pairs(out)
     assert len(pairs) == 12 and {p.corruption for p in pairs} == {"water-drops"}
@@ -56,6 +80,39 @@ def test_reads_sim_bridge_pairs_jsonl(tmp_path):
     assert not {p.group for p in train} & {p.group for p in val}
     assert len({p.group for p in val}) == 1
     assert split_pairs(pairs, 0.2, seed=0) == (train, val)
+
+
+def test_an_episode_is_on_one_side_of_the_split_in_every_set(tmp_path):
+    """Paired sets of one benchmark share their clean frames: the split must not put an episode's
+    frames in training through one set and in validation through another."""
+    sets = []
+    for spec in ("water-drops", "centered-square"):
+        out = tmp_path / spec
+        rows = []
+        for ep in range(10):
+            rel = f"reach-v3/ep{ep:06d}/corner2/000000.png"
+            for root in (out / "clean", out / "corrupted"):
+                (root / rel).parent.mkdir(parents=True, exist_ok=True)
+                Image.fromarray(np.full((8, 8, 3), ep, np.uint8)).save(root / rel)
+            rows.append(
+                {
+                    "task": "reach-v3",
+                    "episode": ep,
+                    "clean": f"clean/{rel}",
+                    "corrupted": f"corrupted/{rel}",
+                    "spec": spec,
+                }
+            )
+        (out / "pairs.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+        sets.append(out)
+    pairs = [p for out in sets for p in read_pairs(out)]
+    train, val = split_pairs(pairs, 0.2, seed=0)
+
+    def episodes(side):
+        return {p.clean.parent.parent.name for p in side}  # .../ep000003/corner2/000000.png
+
+    assert episodes(val) and not episodes(train) & episodes(val)
+    assert {p.corruption for p in val} == {"water-drops", "centered-square"}
 
 
 def test_split_is_80_20_and_crops_align(tiny_pairs):
@@ -71,8 +128,23 @@ def test_split_is_80_20_and_crops_align(tiny_pairs):
 
 def test_few_steps_lower_the_loss_and_checkpoint_resumes(tiny_pairs, tmp_path):
     run = tmp_path / "run"
-    common = ["--preset", "tiny", "--data", str(tiny_pairs), "--out", str(run), "--amp", "none", "--quiet",
-              "--batch-size", "4", "--crop", "32", "--lr", "3e-3"]
+    common = [
+        "--preset",
+        "tiny",
+        "--data",
+        str(tiny_pairs),
+        "--out",
+        str(run),
+        "--amp",
+        "none",
+        "--quiet",
+        "--batch-size",
+        "4",
+        "--crop",
+        "32",
+        "--lr",
+        "3e-3",
+    ]
     result = train(common + ["--epochs", "4"])
     g = [h["g"] for h in result["history"]]
     first, last = np.mean(g[:5]), np.mean(g[-5:])

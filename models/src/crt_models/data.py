@@ -78,9 +78,14 @@ def read_pairs(root: str | Path) -> list[Pair]:
             clean = root / _first(e, _CLEAN_KEYS, "clean path", root)
             corrupted = root / _first(e, _CORRUPTED_KEYS, "corrupted path", root)
             spec = str(_first(e, _SPEC_KEYS, "corruption", root))
-            group = e.get("episode")
-            group = f"{e.get('task', '')}/{group}" if group is not None else str(clean.parent.relative_to(root))
-            pairs.append(Pair(clean, corrupted, spec, f"{root}:{group}"))
+            # An episode is one group in every set: the sets of one benchmark share their clean
+            # frames, so a split per set would let a validation episode's clean frames be
+            # training targets through another set.
+            episode = e.get("episode")
+            group = (
+                f"{e.get('task', '')}/{episode}" if episode is not None else f"{root}:{clean.parent.relative_to(root)}"
+            )
+            pairs.append(Pair(clean, corrupted, spec, group))
     else:
         clean_dir = root / "clean"
         if not clean_dir.is_dir():
@@ -138,8 +143,15 @@ class PairedCrops(Dataset):
     `multiple`. A small LRU-free cache keeps decoded frames when `cache` is set.
     """
 
-    def __init__(self, pairs: list[Pair], labels: list[str], crop: int | None, multiple: int = 1, seed: int = 0,
-                 cache: bool = False):
+    def __init__(
+        self,
+        pairs: list[Pair],
+        labels: list[str],
+        crop: int | None,
+        multiple: int = 1,
+        seed: int = 0,
+        cache: bool = False,
+    ):
         self.pairs = pairs
         self.labels = labels
         self.index = {name: i for i, name in enumerate(labels)}
