@@ -35,3 +35,9 @@ def test_percentiles_and_the_sample_cap(tmp_path):
     written = write_report(latencies, tmp_path)
     assert (tmp_path / "latency.png").stat().st_size > 0
     assert "| sim | 50 |" in markdown(written)
+
+
+def test_the_last_segment_is_named_after_the_receiver():
+    latencies = HopLatencies(receiver="sim-bridge")
+    latencies.add(hops(("crt-vla", 0, 1)), 3)
+    assert "crt-vla -> sim-bridge" in {row["segment"] for row in latencies.summary()}

@@ -8,7 +8,8 @@ hops too), so one subscription on the most downstream key sees the whole path. F
 - ``<node>``: time inside a node, ``send - recv`` of its hop (for the crt-node: inference and
   conversion; for the source: capture to publish);
 - ``<a> -> <b>``: transfer between consecutive nodes, ``b.recv - a.send``;
-- ``<last> -> crt-latency``: the final transfer, to this tool's own receive time;
+- ``<last> -> crt-latency``: the final transfer, to this tool's own receive time (named after the
+  receiver: ``-> sim-bridge`` where crt-eval's bridge times the actions it gets back);
 - ``loop``: from the first node's send (the observation leaving the simulator) to this tool's
   receive (the action arriving back).
 
@@ -37,10 +38,13 @@ TOOL = "crt-latency"
 
 
 class HopLatencies:
-    """Collects per-segment samples (milliseconds), at most ``max_samples`` per segment."""
+    """Collects per-segment samples (milliseconds), at most ``max_samples`` per segment.
+    ``receiver`` names the node whose receive time closes each message's path (this tool, or the
+    simulator bridge when it times the actions it gets back)."""
 
-    def __init__(self, max_samples: int = 100_000):
+    def __init__(self, max_samples: int = 100_000, receiver: str = TOOL):
         self.max_samples = max_samples
+        self.receiver = receiver
         self.samples: OrderedDict[str, list[float]] = OrderedDict()
         self.messages = 0
         self.truncated = 0
@@ -63,7 +67,7 @@ class HopLatencies:
                 self._add(f"{previous.node} -> {hop.node}", hop.recv_unix_ns - previous.send_unix_ns)
             self._add(hop.node, hop.send_unix_ns - hop.recv_unix_ns)
             previous = hop
-        self._add(f"{previous.node} -> {TOOL}", recv_unix_ns - previous.send_unix_ns)
+        self._add(f"{previous.node} -> {self.receiver}", recv_unix_ns - previous.send_unix_ns)
         self._add("loop", recv_unix_ns - hops[0].send_unix_ns)
 
     def summary(self) -> list[dict]:

@@ -187,7 +187,7 @@ class RecordingActions:
 
     def __init__(self, inner: LatestSubscriber):
         self.inner = inner
-        self.latencies = HopLatencies()
+        self.latencies = HopLatencies(receiver="sim-bridge")
         self.chains: Counter = Counter()
 
     def recv(self, timeout=None):
@@ -394,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
 
     session = open_session(port=args.zenoh_port)
     graph = Graph(session, args)
-    total_latency = HopLatencies()
+    total_latency = HopLatencies(receiver="sim-bridge")
     sims = {}
     try:
         graph.ensure()
@@ -416,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
                 grabber = FrameGrabber(session, condition.input_key, 0, args.frames_step,
                                        args.out / "frames" / f"{condition.name.replace(':', '_')}.png")
             time.sleep(0.5)  # let the re-declared subscriber meet the publishers
-            actions.latencies, actions.chains = HopLatencies(), Counter()
+            actions.latencies, actions.chains = HopLatencies(receiver="sim-bridge"), Counter()
             episodes, started = [], time.monotonic()
             for t_index, task in enumerate(tasks):
                 if task not in sims:

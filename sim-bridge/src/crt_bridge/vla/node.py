@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     actor = Actor(loaded)
     stats = NodeStats()
-    latencies = HopLatencies()
+    latencies = HopLatencies(receiver="crt-vla")
     record = args.record.open("a") if args.record else None
     session = open_session_from_args(args)
     lock = threading.Lock()
