@@ -7,25 +7,13 @@ fills); a missing binary fails the test with the command to run, rather than ski
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
 from pathlib import Path
 
 import pytest
 
+from crt_bridge.testing import port, spawn  # noqa: F401 (shared fixtures)
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-@pytest.fixture
-def port() -> int:
-    """A fresh rendezvous port, so tests never meet each other's nodes."""
-    return free_port()
 
 
 @pytest.fixture
@@ -39,20 +27,3 @@ def rust_bin():
         return str(path)
 
     return locate
-
-
-@pytest.fixture
-def spawn():
-    """Starts processes and guarantees they are gone after the test."""
-    started: list[subprocess.Popen] = []
-
-    def start(*args: str, **kwargs) -> subprocess.Popen:
-        process = subprocess.Popen(list(args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
-        started.append(process)
-        return process
-
-    yield start
-    for process in started:
-        if process.poll() is None:
-            process.kill()
-        process.wait(timeout=10)

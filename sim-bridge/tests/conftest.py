@@ -5,21 +5,14 @@ from __future__ import annotations
 
 import functools
 import os
-import socket
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from crt_bridge.testing import port, spawn  # noqa: F401 (shared fixtures)
+
 BIN = Path(sys.executable).parent
-
-
-@pytest.fixture
-def port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 @functools.cache
@@ -42,22 +35,6 @@ def gl():
         pytest.skip("no headless OpenGL here: neither EGL nor OSMesa can create a context (install libegl1/libosmesa6)")
     os.environ["MUJOCO_GL"] = backend
     return backend
-
-
-@pytest.fixture
-def spawn():
-    started: list[subprocess.Popen] = []
-
-    def start(*args: str, **kwargs) -> subprocess.Popen:
-        process = subprocess.Popen(list(args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
-        started.append(process)
-        return process
-
-    yield start
-    for process in started:
-        if process.poll() is None:
-            process.kill()
-        process.wait(timeout=10)
 
 
 @pytest.fixture
