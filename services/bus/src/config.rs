@@ -119,6 +119,15 @@ async fn open(config: zenoh::Config) -> Result<zenoh::Session> {
         .map_err(|err| anyhow::anyhow!("cannot open Zenoh session: {err}"))
 }
 
+/// A loopback port nobody listens on right now: a rendezvous for an isolated bus (tests, side by
+/// side evaluations). The port is released before it is returned, so another process could take
+/// it first; on one machine's loopback that race is rare, and `open` then joins instead.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    Ok(TcpListener::bind((Ipv4Addr::LOCALHOST, 0))?
+        .local_addr()?
+        .port())
+}
+
 fn port_is_free(port: u16) -> bool {
     TcpListener::bind((Ipv4Addr::LOCALHOST, port)).is_ok()
 }

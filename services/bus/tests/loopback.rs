@@ -8,13 +8,8 @@ use prost::Message;
 
 const TIMEOUT: Duration = Duration::from_secs(10);
 
-/// A port nobody listens on right now, so parallel tests never share a rendezvous.
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    crt_bus::config::free_loopback_port().expect("a free loopback port")
 }
 
 fn frame(step: u64, side: u32) -> Frame {

@@ -18,11 +18,7 @@ const W: u32 = 32;
 const H: u32 = 24;
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    crt_bus::config::free_loopback_port().expect("a free loopback port")
 }
 
 fn clean_pixels() -> Vec<u8> {

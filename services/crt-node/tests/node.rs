@@ -18,11 +18,7 @@ fn fixture(name: &str) -> PathBuf {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    crt_bus::config::free_loopback_port().expect("a free loopback port")
 }
 
 /// A crt-node child process, killed when dropped.
