@@ -7,12 +7,14 @@ import pytest
 import torch
 from PIL import Image
 
-from crt_models.checkpoint import load_generator, read_metadata
+from crt_models.checkpoint import init_generator_from, load_generator, read_metadata, save_checkpoint
 from crt_models.data import PairedCrops, read_pairs, split_pairs
 from crt_models.discriminator import CRTDiscriminator
 from crt_models.discriminator import get_config as dget
 from crt_models.pairs import main as make_pairs
-from crt_models.train import TRAIN_PRESETS, psnr, train
+from crt_models.generator import CRTGenerator
+from crt_models.generator import get_config as gen_config
+from crt_models.train import TRAIN_PRESETS, corruption_mask, psnr, selection_score, train
 
 
 @pytest.fixture(scope="module")
@@ -165,3 +167,63 @@ def test_few_steps_lower_the_loss_and_checkpoint_resumes(tiny_pairs, tmp_path):
 def test_psnr():
     a = torch.zeros(1, 3, 4, 4)
     assert torch.isclose(psnr(a + 0.1, a), torch.tensor([20.0]), atol=1e-4)
+
+
+def test_mask_gated_training_learns_where_the_frame_is_corrupted(tiny_pairs, tmp_path):
+    """--mask-gate: the gate's BCE against x' != x falls, and best.safetensors follows --select."""
+    run = tmp_path / "gated"
+    args = ["--preset", "tiny", "--data", str(tiny_pairs), "--out", str(run), "--amp", "none", "--quiet",
+            "--batch-size", "4", "--crop", "32", "--lr", "3e-3", "--epochs", "3", "--mask-gate",
+            "--select", "worst-gain"]
+    result = train(args)
+    mask = [h["mask"] for h in result["history"]]
+    assert np.mean(mask[-5:]) < 0.8 * np.mean(mask[:5]), (mask[:5], mask[-5:])
+    model, _ = load_generator(run / "best.safetensors")
+    assert model.cfg.mask_gate
+    best = json.loads((run / "best.json").read_text())
+    metrics = {json.loads(line)["epoch"]: json.loads(line)["val"] for line in (run / "metrics.jsonl").read_text().splitlines()}
+    gains = {e: min(v["psnr"] - v["psnr_in"] for k, v in m.items() if k != "mean") for e, m in metrics.items()}
+    assert best["epoch"] == max(gains, key=gains.get)
+    assert best["score"] == pytest.approx(gains[best["epoch"]])
+
+
+def test_closed_gate_passes_the_input_through():
+    g = CRTGenerator(gen_config("tiny", mask_gate=True))
+    with torch.no_grad():
+        for p in g.head.parameters():
+            p.normal_()
+        x = torch.rand(2, 3, 32, 40)
+        assert not torch.allclose(g(x), x, atol=1e-3)  # an open gate changes the frame...
+        rows = 3 * g.patch * g.patch
+        g.head.bias[rows:] = -40.0  # ...a shut one leaves it as it is
+        g.head.weight[rows:] = 0.0
+        assert torch.allclose(g(x), x, atol=1e-6)
+    restored, logits = g(x, return_mask_logits=True)
+    assert logits.shape == (2, 1, 32, 40) and torch.equal(restored, g(x))
+
+
+def test_mask_gated_generator_warm_starts_from_a_plain_one(tmp_path):
+    plain = CRTGenerator(gen_config("tiny"))
+    with torch.no_grad():
+        for p in plain.head.parameters():
+            p.normal_(std=0.05)
+    save_checkpoint(tmp_path / "plain.safetensors", plain, preset="tiny")
+    gated = CRTGenerator(gen_config("tiny", mask_gate=True))
+    init_generator_from(tmp_path / "plain.safetensors", gated)
+    x = torch.rand(1, 3, 32, 32)
+    with torch.no_grad():
+        gated.head.bias[3 * gated.patch**2:] = 40.0  # gate fully open: the plain model's output
+        assert torch.allclose(gated(x), plain(x), atol=1e-6)
+    with pytest.raises(ValueError, match="does not match"):
+        init_generator_from(tmp_path / "plain.safetensors", CRTGenerator(gen_config("tiny", dim=48)))
+
+
+def test_corruption_mask_and_selection_score():
+    clean = torch.zeros(1, 3, 2, 2)
+    corrupted = clean.clone()
+    corrupted[0, 1, 0, 1] = 1 / 255
+    assert corruption_mask(corrupted, clean).flatten().tolist() == [0.0, 1.0, 0.0, 0.0]
+    metrics = {"a": {"psnr": 30.0, "psnr_in": 20.0}, "b": {"psnr": 33.0, "psnr_in": 33.5},
+               "mean": {"psnr": 31.5, "psnr_in": 26.75}}
+    assert selection_score(metrics, "mean") == 31.5
+    assert selection_score(metrics, "worst-gain") == pytest.approx(-0.5)

@@ -107,3 +107,33 @@ def load_training_state(path: str | Path, generator, discriminator, opt_g, opt_d
     if "opt_d" in opts:
         opt_d.load_state_dict(_unflatten_optimizer("opt_d", tensors, opts["opt_d"]))
     return json.loads(meta.get("state", "{}"))
+
+
+def init_generator_from(path: str | Path, generator: CRTGenerator, discriminator=None) -> dict:
+    """Warm-starts `generator` (and `discriminator`) from another run's weights; returns its metadata.
+
+    The architectures must match, except that a generator with `mask_gate` may start from one
+    without: the old head becomes the correction rows of the new one, and the mask rows keep their
+    zero initialisation. Optimizer state and epoch counters are not carried over (a new run).
+    """
+    meta = read_metadata(path)
+    source = GeneratorConfig(**json.loads(meta["config"]))
+    if {**source.to_dict(), "mask_gate": False} != {**generator.cfg.to_dict(), "mask_gate": False}:
+        raise ValueError(f"{path}: generator config {source} does not match {generator.cfg}")
+    tensors = load_file(str(path))
+    weights = {k[len("generator."):]: v for k, v in tensors.items() if k.startswith("generator.")}
+    own = generator.state_dict()
+    for name in ("head.weight", "head.bias"):
+        if weights[name].shape != own[name].shape:
+            if not (generator.cfg.mask_gate and not source.mask_gate):
+                raise ValueError(f"{path}: {name} has shape {tuple(weights[name].shape)}, "
+                                 f"expected {tuple(own[name].shape)}")
+            grown = own[name].clone()
+            grown[: weights[name].shape[0]] = weights[name]
+            weights[name] = grown
+    generator.load_state_dict(weights)
+    if discriminator is not None:
+        d = {k[len("discriminator."):]: v for k, v in tensors.items() if k.startswith("discriminator.")}
+        if d:
+            discriminator.load_state_dict(d)
+    return meta

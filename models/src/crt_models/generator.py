@@ -3,8 +3,12 @@
     image [B,3,H,W] in [0,1]
       -> SPT (image + 4 half-patch diagonal shifts, LayerNorm, Linear)  -> tokens [B, N, D]
       -> depth x pre-norm Block (LSA attention with 2-D RoPE on q, k; MLP)
-      -> LayerNorm -> Linear head to patch pixels [B, N, 3*p*p]
+      -> LayerNorm -> Linear head to patch pixels [B, N, 3*p*p]  (4*p*p with `mask_gate`)
       -> unpatchify -> (+ input, when `residual`) -> clamp to [0,1]
+
+With `mask_gate` the head also predicts, per pixel, how likely that pixel is corrupted, and the
+correction is scaled by it: `restored = input + sigmoid(mask_logit) * correction`. Training
+supervises the mask with where the corrupted frame differs from the clean one (`crt-train`).
 
 Any H, W that are multiples of the patch work: RoPE angles are computed from the token grid at run
 time and nothing else depends on the sequence length.
@@ -40,6 +44,11 @@ class GeneratorConfig:
     residual: bool = True
     # The native frame size the preset is meant for (exported as metadata; any multiple works).
     image_size: int = 128
+    # Gate the residual correction by a predicted per-pixel corruption mask. Not in the paper: a
+    # corruption that touches few pixels (water drops) is only worth restoring if everything else
+    # passes through untouched, and a sigmoid gate can shut to ~0 where a free correction head
+    # keeps small errors. Needs `residual`.
+    mask_gate: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -73,10 +82,14 @@ class CRTGenerator(nn.Module):
             for _ in range(cfg.depth)
         )
         self.norm = nn.LayerNorm(cfg.dim)
-        self.head = nn.Linear(cfg.dim, 3 * cfg.patch * cfg.patch)
+        if cfg.mask_gate and not cfg.residual:
+            raise ValueError("mask_gate gates the residual correction: it needs residual=True")
+        self.out_channels = 4 if cfg.mask_gate else 3
+        self.head = nn.Linear(cfg.dim, self.out_channels * cfg.patch * cfg.patch)
         self.apply(self._init_weights)
         if cfg.residual:
-            # Start exactly at the identity: the correction head outputs zeros.
+            # Start exactly at the identity: the correction head outputs zeros (the mask logits
+            # too: a half-open gate, so both the gate and the correction get gradients).
             nn.init.zeros_(self.head.weight)
             nn.init.zeros_(self.head.bias)
 
@@ -95,7 +108,10 @@ class CRTGenerator(nn.Module):
     # the cost linear in the frame area: cpu-small at 480x480 is ~20 s/frame in ORT with global attention.
     window: int | None = None
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, return_mask_logits: bool = False):
+        """The restored image; with `return_mask_logits` (training) also the gate's logits [B,1,H,W]."""
+        if return_mask_logits:
+            return self._restore(image, return_mask_logits=True)
         t = self.window
         if t:
             b, c, h, w = image.shape
@@ -107,7 +123,7 @@ class CRTGenerator(nn.Module):
             return out.reshape(b, c, h, w)
         return self._restore(image)
 
-    def _restore(self, image: torch.Tensor) -> torch.Tensor:
+    def _restore(self, image: torch.Tensor, return_mask_logits: bool = False):
         _, _, h, w = image.shape
         p = self.patch
         torch._check(h % p == 0)
@@ -117,10 +133,15 @@ class CRTGenerator(nn.Module):
                        device=image.device, dtype=x.dtype)
         for block in self.blocks:
             x = block(x, rope)
-        out = unpatchify(self.head(self.norm(x)), p, h, w)
+        out = unpatchify(self.head(self.norm(x)), p, h, w, self.out_channels).to(image.dtype)
+        mask_logits = None
+        if self.cfg.mask_gate:
+            out, mask_logits = out[:, :3], out[:, 3:]
+            out = torch.sigmoid(mask_logits) * out
         if self.cfg.residual:
-            out = image + out.to(image.dtype)
-        return out.clamp(0.0, 1.0)
+            out = image + out
+        out = out.clamp(0.0, 1.0)
+        return (out, mask_logits) if return_mask_logits else out
 
 
 def count_parameters(model: nn.Module) -> int:

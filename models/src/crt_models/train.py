@@ -1,6 +1,7 @@
 """`crt-train`: adversarial training of the CRT generator (paper section III-C).
 
     generator:      10 * L1 + 1 * (1 - SSIM) + 0.05 * BCE(D(G(x')), real)
+                    [+ 1 * BCE(mask logits, x' != x)   with --mask-gate, ours]
     discriminator:  BCE(D(x), real) + BCE(D(G(x')), fake)
 
 AdamW for both, gradient accumulation, a seeded 80/20 split by episode, resumable safetensors
@@ -13,6 +14,7 @@ each epoch (`OUT/metrics.jsonl`). SSIM is pytorch-msssim's.
     crt-train --preset metaworld --data pairs/ --out runs/mw            # paper scale (Table II)
     torchrun --nproc-per-node 4 -m crt_models.train --preset libero ...  # DDP, same script
     crt-train ... --resume                                               # continue OUT/last.safetensors
+    crt-train ... --mask-gate --init-from runs/a/best.safetensors --select worst-gain
 
 Table II of the paper (LIBERO / Meta-World): epochs 30 / 37, lr 1e-4 / 7e-4, batch 12 / 8,
 accumulation 12 / 32: the `libero` and `metaworld` presets. `cpu-small` trains on random crops of
@@ -38,7 +40,7 @@ from tqdm import tqdm
 
 from . import discriminator as disc_mod
 from . import generator as gen_mod
-from .checkpoint import load_training_state, save_checkpoint
+from .checkpoint import init_generator_from, load_training_state, save_checkpoint
 from .data import PairedCrops, corruption_labels, read_pairs, split_pairs
 
 
@@ -56,6 +58,7 @@ class TrainConfig:
     lambda_l1: float = 10.0
     lambda_ssim: float = 1.0
     lambda_adv: float = 0.05
+    lambda_mask: float = 1.0  # the mask gate's BCE (only with a mask-gated generator)
     warmup_steps: int = 0
     val_limit: int | None = None  # validation pairs per epoch (None: all)
     val_crop: int | None = None  # center crop for validation (None: whole frames)
@@ -72,6 +75,24 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 
 
 # ------------------------------------------------------------------------------------- metrics
+# A pixel counts as corrupted when any channel differs from the clean frame by more than half a
+# u8 level (the frames are 8-bit, so "differs at all").
+MASK_DIFFERENCE = 0.5 / 255
+
+
+def corruption_mask(corrupted: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
+    """[B,1,H,W] 1.0 where the corrupted frame differs from the clean one: the mask gate's target."""
+    return ((corrupted - clean).abs().amax(1, keepdim=True) > MASK_DIFFERENCE).float()
+
+
+def selection_score(metrics: dict, rule: str) -> float:
+    """What `best.safetensors` maximises: the mean validation PSNR, or the smallest gain over the
+    corrupted input among the corruption types (a model that hurts one corruption scores low)."""
+    if rule == "mean":
+        return metrics["mean"]["psnr"]
+    return min(v["psnr"] - v["psnr_in"] for k, v in metrics.items() if k != "mean")
+
+
 def psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Per-image PSNR in dB for images in [0,1] ([B] tensor)."""
     mse = (pred.float() - target.float()).pow(2).flatten(1).mean(1).clamp_min(1e-10)
@@ -152,6 +173,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors")
+    ap.add_argument("--init-from", default=None, metavar="CKPT",
+                    help="start a new run from another run's weights (a plain generator may seed a mask-gated one)")
+    ap.add_argument("--mask-gate", action="store_true",
+                    help="generator gates its correction by a predicted corruption mask, supervised by x' != x")
+    ap.add_argument("--lambda-mask", type=float, default=None, help="weight of the mask BCE (default 1)")
+    ap.add_argument("--select", choices=["mean", "worst-gain"], default="mean",
+                    help="best.safetensors: highest mean val PSNR, or highest worst per-corruption gain over the input")
     ap.add_argument("--amp", choices=["bf16", "none"], default="bf16",
                     help="bf16 autocast (GPU; also faster for ViTs on AMX CPUs) or fp32")
     ap.add_argument("--no-adversarial", action="store_true", help="ablation: L1 + SSIM only")
@@ -173,6 +201,8 @@ def train(argv: list[str] | None = None) -> dict:
         over["val_limit"] = args.val_limit or None
     if args.val_crop is not None:
         over["val_crop"] = args.val_crop or None
+    if args.lambda_mask is not None:
+        over["lambda_mask"] = args.lambda_mask
     tc = replace(tc, **over)
 
     if args.threads:
@@ -191,7 +221,7 @@ def train(argv: list[str] | None = None) -> dict:
         train_pairs += tr
         val_pairs += va
     labels = corruption_labels(train_pairs + val_pairs)
-    gcfg = gen_mod.get_config(args.preset)
+    gcfg = gen_mod.get_config(args.preset, **({"mask_gate": True} if args.mask_gate else {}))
     dcfg = disc_mod.get_config(args.preset)
     for what, size in (("crop", tc.crop), ("val crop", tc.val_crop)):
         if size and (size % gcfg.patch or (what == "crop" and size % dcfg.patch)):
@@ -207,10 +237,18 @@ def train(argv: list[str] | None = None) -> dict:
     opt_g = torch.optim.AdamW(generator.parameters(), lr=tc.lr, betas=tc.betas, weight_decay=tc.weight_decay)
     opt_d = torch.optim.AdamW(discriminator.parameters(), lr=tc.lr_d or tc.lr, betas=tc.betas,
                               weight_decay=tc.weight_decay)
-    state = {"epoch": 0, "batch": 0, "step": 0, "best_psnr": -math.inf, "elapsed_s": 0.0}
+    state = {"epoch": 0, "batch": 0, "step": 0, "best_psnr": -math.inf, "best_score": -math.inf,
+             "elapsed_s": 0.0}
     last = out / "last.safetensors"
+    if args.init_from and not (args.resume and last.exists()):
+        init_generator_from(args.init_from, generator, discriminator)
+        if main_proc:
+            print(f"crt-train: initialised from {args.init_from}")
     if args.resume and last.exists():
-        state.update(load_training_state(last, generator, discriminator, opt_g, opt_d))
+        saved = load_training_state(last, generator, discriminator, opt_g, opt_d)
+        state.update(saved)
+        if "best_score" not in saved and args.select == "mean":  # a run from before --select
+            state["best_score"] = state["best_psnr"]
         if main_proc:
             print(f"crt-train: resumed {last} at epoch {state['epoch']} batch {state['batch']} step {state['step']}")
     if world > 1:
@@ -226,6 +264,8 @@ def train(argv: list[str] | None = None) -> dict:
         "train_pairs": len(train_pairs),
         "val_pairs": len(val_pairs),
         "train_config": asdict(tc),
+        "init_from": args.init_from,
+        "select": args.select,
         "argv": sys.argv[1:] if argv is None else argv,
     }
     if main_proc:
@@ -271,7 +311,7 @@ def train(argv: list[str] | None = None) -> dict:
                 for g in opt_d.param_groups:
                     g["lr"] = (tc.lr_d or tc.lr) * lr_at(state["step"]) / tc.lr
             with torch.autocast(device.type, dtype=amp_dtype, enabled=amp_dtype is not None):
-                restored = generator(corrupted)
+                restored, mask_logits = generator(corrupted, return_mask_logits=True)
             restored = restored.float()
             # --- discriminator: real clean frames vs restored ones
             if not args.no_adversarial:
@@ -284,6 +324,9 @@ def train(argv: list[str] | None = None) -> dict:
             l1 = F.l1_loss(restored, clean)
             l_ssim = 1.0 - ssim(restored, clean, data_range=1.0, size_average=True)
             loss_g = tc.lambda_l1 * l1 + tc.lambda_ssim * l_ssim
+            if mask_logits is not None:
+                l_mask = F.binary_cross_entropy_with_logits(mask_logits.float(), corruption_mask(corrupted, clean))
+                loss_g = loss_g + tc.lambda_mask * l_mask
             if not args.no_adversarial:
                 for p in discriminator.parameters():
                     p.requires_grad_(False)
@@ -306,6 +349,8 @@ def train(argv: list[str] | None = None) -> dict:
             vals = {"g": loss_g.item(), "l1": l1.item(), "ssim": 1 - l_ssim.item()}
             if not args.no_adversarial:
                 vals |= {"d": loss_d.item(), "adv": l_adv.item()}
+            if mask_logits is not None:
+                vals["mask"] = l_mask.item()
             for k, v in vals.items():
                 running[k] = 0.9 * running.get(k, v) + 0.1 * v
             history.append(vals)
@@ -337,8 +382,12 @@ def train(argv: list[str] | None = None) -> dict:
                 line = "  ".join(f"{k} {v['psnr']:.2f}dB/{v['ssim']:.3f} (in {v['psnr_in']:.2f})"
                                  for k, v in metrics.items())
                 print(f"crt-train: epoch {epoch + 1} step {state['step']} val PSNR/SSIM: {line}", flush=True)
-                if metrics["mean"]["psnr"] > state["best_psnr"]:
-                    state["best_psnr"] = metrics["mean"]["psnr"]
+                state["best_psnr"] = max(state["best_psnr"], metrics["mean"]["psnr"])
+                score = selection_score(metrics, args.select)
+                if score > state.get("best_score", -math.inf):
+                    state["best_score"] = score
+                    with open(out / "best.json", "w") as f:
+                        json.dump({"epoch": epoch + 1, "select": args.select, "score": score}, f)
                     checkpoint(out / "best.safetensors")
             checkpoint(last)
             t_ckpt = time.monotonic()
