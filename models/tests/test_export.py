@@ -64,11 +64,11 @@ def test_fixture_is_reproducible(tmp_path):
     assert a["crt.weights_sha256"] == b["crt.weights_sha256"]
 
 
-@pytest.mark.parametrize("dynamic_hw", [True, False])
-def test_parity_on_frames(tmp_path, dynamic_hw):
+@pytest.mark.parametrize("dynamic_hw,mask_gate", [(True, False), (False, False), (True, True)])
+def test_parity_on_frames(tmp_path, dynamic_hw, mask_gate):
     from crt_models.generator import CRTGenerator, get_config
 
-    model = CRTGenerator(get_config("tiny"))
+    model = CRTGenerator(get_config("tiny", mask_gate=mask_gate))
     torch.nn.init.normal_(model.head.weight, std=0.05)
     out = tmp_path / "p.onnx"
     export_onnx(model, out, size=48, dynamic_hw=dynamic_hw, metadata={"crt.preset": "tiny"})
