@@ -41,3 +41,13 @@ def test_table_has_every_method_and_corruption(tmp_path):
     assert res["centered-square"]["telea"]["psnr"] > res["centered-square"]["identity"]["psnr"]
     table = markdown(res, list(methods))
     assert "n/a" in table and table.count("\n") == 3
+
+
+def test_splits_partition_the_set_and_all_scores_every_frame(tmp_path):
+    pairs = tmp_path / "p"
+    make_pairs(["--synthetic", "20", "--size", "16", "--engine", "python", "--out", str(pairs),
+                "--corruptions", "centered-square"])
+    methods = {"identity": BASELINES["identity"]}
+    n = {split: evaluate([str(pairs)], methods, limit=None, split=split)["centered-square"]["identity"]["n"]
+         for split in ("val", "train", "all")}
+    assert n["val"] > 0 and n["train"] > 0 and n["val"] + n["train"] == n["all"] == 20

@@ -94,8 +94,11 @@ def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0
     """{corruption: {method: {"psnr", "ssim", "n", "s_per_frame"}}}."""
     by_label: dict[str, list] = {}
     for d in data:
-        train, val = split_pairs(read_pairs(d), 0.2, seed)
-        for p in val if split == "val" else train:
+        pairs = read_pairs(d)
+        if split != "all":  # "all": an independent test set, never trained on
+            train, val = split_pairs(pairs, 0.2, seed)
+            pairs = val if split == "val" else train
+        for p in pairs:
             by_label.setdefault(p.corruption, []).append(p)
     results: dict = {}
     for label, pairs in sorted(by_label.items()):
@@ -145,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baselines", default="identity,median,median5,nlm,telea")
     ap.add_argument("--limit", type=int, default=None, help="frames per corruption (evenly spaced)")
     ap.add_argument("--seed", type=int, default=0, help="the split seed (crt-train's --seed)")
-    ap.add_argument("--split", choices=["val", "train"], default="val")
+    ap.add_argument("--split", choices=["val", "train", "all"], default="val",
+                    help="which side of the seeded split to score; all: every frame (an independent test set)")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
     methods = {b: BASELINES[b] for b in args.baselines.split(",") if b}
