@@ -12,7 +12,7 @@ port=17701
 pids=()
 for task in button-press-topdown-v3 handle-press-v3 coffee-button-v3; do
   .venv/bin/crt-eval --task "$task" --episodes "$EPISODES" --seed 0 --size 120 --max-steps "$MAX_STEPS" \
-    --policy.path sim-bridge/checkpoints/metaworld-pixel --model models/metaworld.onnx \
+    --policy.path sim-bridge/checkpoints/metaworld-pixel --model models/metaworld-480crop.onnx \
     --zenoh-port "$port" --frames-step 15 --no-progress --resume --out "$OUT/runs/$task" > "$OUT/runs-$task.log" 2>&1 &
   pids+=($!)
   port=$((port + 1))
