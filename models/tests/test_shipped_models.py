@@ -1,0 +1,39 @@
+"""The shipped CRTs against the corrupted input on a committed sample of their independent test sets.
+
+The sample (`frames/`, rebuilt by `frames/make_sample.py`) is the evenly spaced 6 pairs per
+corruption of the test sets in models/README.md, frames no model here was trained on. The full
+sets are scored in models/README.md; this keeps a regressed model from being shipped.
+"""
+
+import json
+from pathlib import Path
+
+import onnx
+import pytest
+
+from crt_models.evaluate import BASELINES, OnnxRestorer, evaluate
+
+MODELS = Path(__file__).resolve().parents[1]
+FIVE = {"centered-square", "gaussian-noise:0.2", "horizontal-lines:0.2", "horizontal-lines:0.5", "water-drops"}
+
+
+@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
+def test_shipped_crt_beats_the_corrupted_input_on_all_five(benchmark):
+    model = MODELS / f"{benchmark}.onnx"
+    results = evaluate([str(Path(__file__).parent / "frames" / benchmark)],
+                       {"identity": BASELINES["identity"], "crt": OnnxRestorer(str(model))}, limit=None, split="all")
+    assert set(results) == FIVE
+    for corruption, by_method in results.items():
+        crt, identity = by_method["crt"], by_method["identity"]
+        assert crt["n"] == identity["n"] == 6
+        assert crt["psnr"] > identity["psnr"], (benchmark, corruption, crt["psnr"], identity["psnr"])
+
+
+@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
+def test_shipped_crt_metadata_says_what_it_is(benchmark):
+    meta = {p.key: p.value for p in onnx.load(str(MODELS / f"{benchmark}.onnx")).metadata_props}
+    config = json.loads(meta["crt.config"])
+    assert config["mask_gate"] and config["residual"]
+    assert meta["crt.dynamic_hw"] == "true" and meta["crt.hw_multiple_of"] == "8"
+    assert set(meta["crt.corruptions_seen"].split(",")) == FIVE
+    assert ("LIBERO" if benchmark == "libero" else "Meta-World") in meta["crt.training_data"]
