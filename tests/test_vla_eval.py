@@ -46,3 +46,16 @@ def test_crt_eval_runs_every_condition_over_the_bus(tmp_path, port, rust_bin):
         assert frame["hops"] == UPSTREAM[frame["key"]]
     assert {frame["key"] for frame in frames} == set(UPSTREAM)
     assert "crt-eval: results in" in result.stdout
+
+
+def test_the_shipped_models_are_the_default_for_each_benchmark():
+    from crt_bridge.vla.eval import fill_shipped_models, parser
+
+    for benchmark, name in (("LIBERO-10", "libero"), ("Meta-World", "metaworld")):
+        args = parser().parse_args(["--task", "x"])
+        fill_shipped_models(args, benchmark)
+        assert Path(args.model).name == f"{name}.onnx" and Path(args.model).is_file()
+        assert Path(args.detector).name == f"detector-{name}.onnx" and Path(args.detector).is_file()
+    given = parser().parse_args(["--model", "mine.onnx", "--detector", "d.onnx"])
+    fill_shipped_models(given, "LIBERO-10")
+    assert (given.model, given.detector) == ("mine.onnx", "d.onnx")

@@ -37,3 +37,23 @@ def test_shipped_crt_metadata_says_what_it_is(benchmark):
     assert meta["crt.dynamic_hw"] == "true" and meta["crt.hw_multiple_of"] == "8"
     assert set(meta["crt.corruptions_seen"].split(",")) == FIVE
     assert ("LIBERO" if benchmark == "libero" else "Meta-World") in meta["crt.training_data"]
+
+
+@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
+def test_shipped_detector_flags_the_four_it_can_see_and_passes_clean_frames(benchmark):
+    """Water drops are left out: the Meta-World detector finds about half, the LIBERO one none."""
+    import onnxruntime as ort
+
+    from crt_models.data import read_pairs
+    from crt_models.detector import load_image
+
+    session = ort.InferenceSession(str(MODELS / f"detector-{benchmark}.onnx"), providers=["CPUExecutionProvider"])
+
+    def score(path) -> float:
+        return float(session.run(None, {"image": load_image(path)[None].numpy()})[0][0])
+
+    pairs = read_pairs(Path(__file__).parent / "frames" / benchmark)
+    for p in pairs:
+        if p.corruption != "water-drops":
+            assert score(p.corrupted) > 0.5, (benchmark, p.corruption, p.corrupted.name)
+    assert all(score(clean) < 0.5 for clean in {p.clean for p in pairs})

@@ -278,16 +278,20 @@ def evaluate_onnx(args) -> int:
 
     session = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
     kinds = session.get_modelmeta().custom_metadata_map["crt.detector.kinds"].split(",")
-    _, val_set, data_kinds = samples(args.data, args.seed)
+    train_set, val_set, data_kinds = samples(args.data, args.seed)
+    scored = val_set if args.split == "val" else train_set + val_set
     labels, scores = [], []
-    for path, target, kind in val_set:
+    for path, target, kind in scored:
         (score, _) = session.run(None, {"image": load_image(path)[None].numpy()})
         labels.append((target, kinds.index(data_kinds[kind]) if kind >= 0 else -1))
         scores.append(float(score[0]))
     result = rates(labels, scores, kinds, args.threshold)
     lines = [
-        f"Held-out frames (the 20 % validation episodes) of {' '.join(args.data)}; threshold {args.threshold}.",
-        f"Command: `crt-detector eval --model {args.model} --data {' '.join(args.data)}`",
+        (f"Held-out frames (the 20 % validation episodes) of {' '.join(args.data)}; threshold {args.threshold}."
+         if args.split == "val" else
+         f"Every frame of the independent test set {' '.join(args.data)}; threshold {args.threshold}."),
+        f"Command: `crt-detector eval --model {args.model} --data {' '.join(args.data)}"
+        + (" --split all`" if args.split == "all" else "`"),
         "",
         "| frames | detection rate | n |",
         "|---|---|---|",
@@ -335,6 +339,8 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("--data", nargs="+", required=True)
     v.add_argument("--threshold", type=float, default=0.5)
     v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--split", choices=["val", "all"], default="val",
+                   help="val: the validation side of the seeded split; all: every frame (an independent test set)")
     v.add_argument("--out")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)

@@ -198,6 +198,13 @@ class RecordingActions:
         return received
 
 
+def fill_shipped_models(args: argparse.Namespace, benchmark: str) -> None:
+    """The benchmark's shipped CRT and detector where --model / --detector were not given."""
+    shipped = "libero" if benchmark == "LIBERO-10" else "metaworld"
+    args.model = args.model or str(REPO / f"models/{shipped}.onnx")
+    args.detector = args.detector or str(REPO / f"models/detector-{shipped}.onnx")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="crt-eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--task", action="append", default=[], help="repeatable; bare names are Meta-World")
@@ -209,11 +216,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--conditions", default="all",
                    help="comma list of condition names (clean, clean+crt, water-drops, water-drops+crt, ...) or all")
     p.add_argument("--policy.path", dest="policy_path", default=str(REPO / "sim-bridge/checkpoints/metaworld-pixel"))
-    p.add_argument("--model", default=str(REPO / "models/metaworld.onnx"), help="CRT generator for crt-node")
+    p.add_argument("--model", help="CRT generator for crt-node (default: the shipped one for the benchmark, "
+                   "models/metaworld.onnx or models/libero.onnx)")
     p.add_argument("--crt-threads", type=int, default=1)
     p.add_argument("--gate", choices=["always", "detect"], default="always",
                    help="crt-node's gate for the +crt conditions: restore every frame, or only what the detector flags")
-    p.add_argument("--detector", default=str(REPO / "models/detector-metaworld.onnx"), help="with --gate detect")
+    p.add_argument("--detector", help="with --gate detect (default: models/detector-metaworld.onnx or "
+                   "models/detector-libero.onnx)")
     p.add_argument("--threshold", type=float, default=0.5, help="with --gate detect")
     p.add_argument("--gated-from", type=Path,
                    help="a crt-eval output folder run with --gate detect: its +crt rates become the table's gated row")
@@ -382,6 +391,7 @@ def main(argv: list[str] | None = None) -> int:
     args.needs_crt = any(c.restored for c in conditions)
     args.out.mkdir(parents=True, exist_ok=True)
     benchmark = "LIBERO-10" if tasks[0].startswith("libero_10/") else "Meta-World"
+    fill_shipped_models(args, benchmark)
     results = {"command": " ".join(["crt-eval", *(argv if argv is not None else sys.argv[1:])]),
                "tasks": tasks, "episodes_per_task": args.episodes, "seed": args.seed,
                "corruption_seed": args.corruption_seed, "size": args.size, "policy": str(args.policy_path),
