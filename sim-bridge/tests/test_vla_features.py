@@ -73,3 +73,16 @@ def test_camera_map_syntax_is_checked():
     assert parse_camera_map(["observation.images.top=corner"]) == {"observation.images.top": "corner"}
     with pytest.raises(FeatureMappingError):
         parse_camera_map(["nocamera"])
+
+
+def test_libero_policies_see_lerobots_180_degree_turn_of_the_raw_render():
+    """The bus frame is robosuite's render flipped upright (raw[::-1]); LeRobot's LiberoProcessorStep
+    hands policies raw[::-1, ::-1]. Meta-World frames reach the policy as they are."""
+    raw = np.random.default_rng(0).integers(0, 256, (8, 12, 3), dtype=np.uint8)
+    bus = np.ascontiguousarray(raw[::-1])
+    fmap = FeatureMap({"observation.images.agentview": (3, 8, 12)})
+    seen = fmap.observation("libero_10/0", {"agentview": bus}, [0.0] * 9)["observation.images.agentview"]
+    np.testing.assert_array_equal(seen, image_chw(np.ascontiguousarray(raw[::-1, ::-1])))
+    mw = FeatureMap({"observation.images.corner2": (3, 8, 12)})
+    seen = mw.observation("metaworld/reach-v3", {"corner2": bus}, [0.0] * 39)["observation.images.corner2"]
+    np.testing.assert_array_equal(seen, image_chw(bus))

@@ -10,6 +10,11 @@ in [0, 1]) and ``observation.state`` (STATE, shape ``(D,)``); the language instr
   (object and goal poses) is privileged and is never given to a policy.
 - LIBERO: ``eef_pos (3) + axis_angle(eef_quat) (3) + gripper_qpos (2)`` = 8; the bridge sends
   ``eef_pos (3) + quat xyzw (4) + gripper (2)``, so the quaternion is turned into an axis-angle.
+  Images: the bus carries robosuite's render turned upright (``raw[::-1]``, what the CRT is trained
+  on); LeRobot's LIBERO pipeline (``LiberoProcessorStep``, the HuggingFaceVLA/libero convention)
+  gives its policies the raw render turned 180° (``raw[::-1, ::-1]``), i.e. the bus frame mirrored
+  left-right. :func:`policy_view` makes that turn, so a LeRobot LIBERO checkpoint sees its own
+  convention.
 """
 
 from __future__ import annotations
@@ -52,6 +57,13 @@ def proprio_state(task: str, state) -> np.ndarray:
             raise FeatureMappingError(f"LIBERO state has {state.shape[0]} floats; the bridge sends 9")
         return np.concatenate([state[:3], quat_to_axis_angle(state[3:7]), state[7:9]]).astype(np.float32)
     return state
+
+
+def policy_view(task: str, pixels: np.ndarray) -> np.ndarray:
+    """A bus frame as the task's LeRobot policies were trained to see it: LIBERO mirrored in W."""
+    if task.partition("/")[0] == "libero_10":
+        return pixels[:, ::-1]
+    return pixels
 
 
 def image_chw(pixels: np.ndarray, shape: tuple[int, ...] | None = None) -> np.ndarray:
@@ -110,7 +122,7 @@ class FeatureMap:
         cameras = list(images)
         out: dict = {}
         for feature, shape in self.image_features.items():
-            out[feature] = image_chw(images[self.camera_for(feature, cameras)], shape)
+            out[feature] = image_chw(policy_view(task, images[self.camera_for(feature, cameras)]), shape)
         if self.state_dim is not None:
             vector = proprio_state(task, state)
             if vector.shape[0] != self.state_dim:
