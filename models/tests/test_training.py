@@ -227,3 +227,19 @@ def test_corruption_mask_and_selection_score():
                "mean": {"psnr": 31.5, "psnr_in": 26.75}}
     assert selection_score(metrics, "mean") == 31.5
     assert selection_score(metrics, "worst-gain") == pytest.approx(-0.5)
+
+
+def test_identity_pairs_join_training_only(tiny_pairs, tmp_path):
+    run = tmp_path / "identity"
+    base = ["--preset", "tiny", "--data", str(tiny_pairs), "--amp", "none", "--quiet", "--batch-size", "4",
+            "--crop", "32", "--epochs", "1", "--mask-gate"]
+    train(base + ["--out", str(tmp_path / "plain")])
+    train(base + ["--out", str(run), "--identity-pairs"])
+    plain = json.loads((tmp_path / "plain" / "config.json").read_text())
+    config = json.loads((run / "config.json").read_text())
+    train_cleans = plain["train_pairs"] // 2  # two corruptions per clean frame in tiny_pairs
+    assert config["train_pairs"] == plain["train_pairs"] + train_cleans
+    assert config["val_pairs"] == plain["val_pairs"]
+    val = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["val"]
+    assert "none" not in val and "centered-square" in val
+    assert config["identity_pairs"] and "none" not in config["corruptions"]

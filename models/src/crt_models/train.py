@@ -41,7 +41,7 @@ from tqdm import tqdm
 from . import discriminator as disc_mod
 from . import generator as gen_mod
 from .checkpoint import init_generator_from, load_training_state, save_checkpoint
-from .data import PairedCrops, corruption_labels, read_pairs, split_pairs
+from .data import Pair, PairedCrops, corruption_labels, read_pairs, split_pairs
 
 
 # -------------------------------------------------------------------------------------- config
@@ -78,6 +78,9 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 # A pixel counts as corrupted when any channel differs from the clean frame by more than half a
 # u8 level (the frames are 8-bit, so "differs at all").
 MASK_DIFFERENCE = 0.5 / 255
+
+
+IDENTITY = "none"  # the label of --identity-pairs' clean -> clean pairs
 
 
 def corruption_mask(corrupted: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
@@ -178,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mask-gate", action="store_true",
                     help="generator gates its correction by a predicted corruption mask, supervised by x' != x")
     ap.add_argument("--lambda-mask", type=float, default=None, help="weight of the mask BCE (default 1)")
+    ap.add_argument("--identity-pairs", action="store_true",
+                    help="also train on clean -> clean pairs (each training episode's clean frames once), so a "
+                         "mask gate learns to stay shut on frames with nothing to restore")
     ap.add_argument("--select", choices=["mean", "worst-gain"], default="mean",
                     help="best.safetensors: highest mean val PSNR, or highest worst per-corruption gain over the input")
     ap.add_argument("--amp", choices=["bf16", "none"], default="bf16",
@@ -221,6 +227,11 @@ def train(argv: list[str] | None = None) -> dict:
         train_pairs += tr
         val_pairs += va
     labels = corruption_labels(train_pairs + val_pairs)
+    if args.identity_pairs:
+        # Training side only: validation and --select stay about corrupted frames.
+        unique = {p.clean: p for p in train_pairs}
+        train_pairs += [Pair(clean, clean, IDENTITY, p.group) for clean, p in sorted(unique.items())]
+        labels = labels + [IDENTITY]
     gcfg = gen_mod.get_config(args.preset, **({"mask_gate": True} if args.mask_gate else {}))
     dcfg = disc_mod.get_config(args.preset)
     for what, size in (("crop", tc.crop), ("val crop", tc.val_crop)):
@@ -260,7 +271,8 @@ def train(argv: list[str] | None = None) -> dict:
 
     extra = {
         "training_data": args.training_data_note or ";".join(str(Path(d)) for d in args.data),
-        "corruptions": labels,
+        "corruptions": [label for label in labels if label != IDENTITY],
+        "identity_pairs": args.identity_pairs,
         "train_pairs": len(train_pairs),
         "val_pairs": len(val_pairs),
         "train_config": asdict(tc),
