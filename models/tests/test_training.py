@@ -243,3 +243,24 @@ def test_identity_pairs_join_training_only(tiny_pairs, tmp_path):
     val = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["val"]
     assert "none" not in val and "centered-square" in val
     assert config["identity_pairs"] and "none" not in config["corruptions"]
+
+
+def test_identity_pairs_count_each_shared_clean_frame_once(tmp_path):
+    """crt-dataset pair sets point at one clean folder through ../: one identity pair per frame."""
+    clean_dir, sets = tmp_path / "clean", []
+    for spec in ("water-drops", "centered-square"):
+        out, rows = tmp_path / spec, []
+        for ep in range(5):
+            rel = f"reach-v3/ep{ep:06d}/corner2/000000.png"
+            for root in (clean_dir, out / "corrupted"):
+                (root / rel).parent.mkdir(parents=True, exist_ok=True)
+                Image.fromarray(np.full((32, 32, 3), ep * 20, np.uint8)).save(root / rel)
+            rows.append({"task": "reach-v3", "episode": ep, "clean": f"../clean/{rel}",
+                         "corrupted": f"corrupted/{rel}", "spec": spec})
+        (out / "pairs.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+        sets += ["--data", str(out)]
+    run = tmp_path / "run"
+    train(["--preset", "tiny", *sets, "--out", str(run), "--amp", "none", "--quiet", "--batch-size", "2",
+           "--crop", "32", "--epochs", "1", "--mask-gate", "--identity-pairs"])
+    config = json.loads((run / "config.json").read_text())
+    assert config["train_pairs"] == 4 * 2 + 4  # 4 training episodes x 2 sets, + their 4 clean frames

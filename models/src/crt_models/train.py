@@ -229,7 +229,7 @@ def train(argv: list[str] | None = None) -> dict:
     labels = corruption_labels(train_pairs + val_pairs)
     if args.identity_pairs:
         # Training side only: validation and --select stay about corrupted frames.
-        unique = {p.clean: p for p in train_pairs}
+        unique = {p.clean.resolve(): p for p in train_pairs}  # the sets share clean frames via ../
         train_pairs += [Pair(clean, clean, IDENTITY, p.group) for clean, p in sorted(unique.items())]
         labels = labels + [IDENTITY]
     gcfg = gen_mod.get_config(args.preset, **({"mask_gate": True} if args.mask_gate else {}))
