@@ -264,3 +264,23 @@ def test_identity_pairs_count_each_shared_clean_frame_once(tmp_path):
            "--crop", "32", "--epochs", "1", "--mask-gate", "--identity-pairs"])
     config = json.loads((run / "config.json").read_text())
     assert config["train_pairs"] == 4 * 2 + 4  # 4 training episodes x 2 sets, + their 4 clean frames
+
+
+def test_identity_pairs_count_a_frame_once_when_each_set_has_its_own_copy(tmp_path):
+    """The crt-dataset pair layout with a clean/ copy inside every set."""
+    sets = []
+    for spec in ("water-drops", "centered-square"):
+        out, rows = tmp_path / spec, []
+        for ep in range(5):
+            rel = f"reach-v3/ep{ep:06d}/corner2/000000.png"
+            for root in (out / "clean", out / "corrupted"):
+                (root / rel).parent.mkdir(parents=True, exist_ok=True)
+                Image.fromarray(np.full((32, 32, 3), ep * 20, np.uint8)).save(root / rel)
+            rows.append({"task": "reach-v3", "episode": ep, "clean": f"clean/{rel}",
+                         "corrupted": f"corrupted/{rel}", "spec": spec})
+        (out / "pairs.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+        sets += ["--data", str(out)]
+    run = tmp_path / "run"
+    train(["--preset", "tiny", *sets, "--out", str(run), "--amp", "none", "--quiet", "--batch-size", "2",
+           "--crop", "32", "--epochs", "1", "--mask-gate", "--identity-pairs"])
+    assert json.loads((run / "config.json").read_text())["train_pairs"] == 4 * 2 + 4

@@ -229,8 +229,10 @@ def train(argv: list[str] | None = None) -> dict:
     labels = corruption_labels(train_pairs + val_pairs)
     if args.identity_pairs:
         # Training side only: validation and --select stay about corrupted frames.
-        unique = {p.clean.resolve(): p for p in train_pairs}  # the sets share clean frames via ../
-        train_pairs += [Pair(clean, clean, IDENTITY, p.group) for clean, p in sorted(unique.items())]
+        # One per frame: the sets of a benchmark hold the same clean frames (through ../ or each in
+        # its own copy), so a frame is its episode, camera folder and file name.
+        unique = {(p.group, p.clean.parent.name, p.clean.name): p for p in train_pairs}
+        train_pairs += [Pair(p.clean, p.clean, IDENTITY, p.group) for _, p in sorted(unique.items())]
         labels = labels + [IDENTITY]
     gcfg = gen_mod.get_config(args.preset, **({"mask_gate": True} if args.mask_gate else {}))
     dcfg = disc_mod.get_config(args.preset)
