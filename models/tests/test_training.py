@@ -11,9 +11,9 @@ from crt_models.checkpoint import init_generator_from, load_generator, read_meta
 from crt_models.data import PairedCrops, read_pairs, split_pairs
 from crt_models.discriminator import CRTDiscriminator
 from crt_models.discriminator import get_config as dget
-from crt_models.pairs import main as make_pairs
 from crt_models.generator import CRTGenerator
 from crt_models.generator import get_config as gen_config
+from crt_models.pairs import main as make_pairs
 from crt_models.train import TRAIN_PRESETS, corruption_mask, psnr, selection_score, train
 
 
@@ -181,8 +181,8 @@ def test_mask_gated_training_learns_where_the_frame_is_corrupted(tiny_pairs, tmp
     model, _ = load_generator(run / "best.safetensors")
     assert model.cfg.mask_gate
     best = json.loads((run / "best.json").read_text())
-    metrics = {json.loads(line)["epoch"]: json.loads(line)["val"] for line in (run / "metrics.jsonl").read_text().splitlines()}
-    gains = {e: min(v["psnr"] - v["psnr_in"] for k, v in m.items() if k != "mean") for e, m in metrics.items()}
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    gains = {r["epoch"]: selection_score(r["val"], "worst-gain") for r in records}
     assert best["epoch"] == max(gains, key=gains.get)
     assert best["score"] == pytest.approx(gains[best["epoch"]])
 
@@ -245,17 +245,19 @@ def test_identity_pairs_join_training_only(tiny_pairs, tmp_path):
     assert config["identity_pairs"] and "none" not in config["corruptions"]
 
 
-def test_identity_pairs_count_each_shared_clean_frame_once(tmp_path):
-    """crt-dataset pair sets point at one clean folder through ../: one identity pair per frame."""
-    clean_dir, sets = tmp_path / "clean", []
+@pytest.mark.parametrize("clean_link", ["../clean", "clean"])
+def test_identity_pairs_count_each_clean_frame_once(tmp_path, clean_link):
+    """Paired sets name the same clean frames, through one shared ../clean folder or each through
+    its own clean/ copy (crt-dataset pair's layouts): one identity pair per frame either way."""
+    sets = []
     for spec in ("water-drops", "centered-square"):
         out, rows = tmp_path / spec, []
         for ep in range(5):
             rel = f"reach-v3/ep{ep:06d}/corner2/000000.png"
-            for root in (clean_dir, out / "corrupted"):
+            for root in (out / clean_link, out / "corrupted"):
                 (root / rel).parent.mkdir(parents=True, exist_ok=True)
                 Image.fromarray(np.full((32, 32, 3), ep * 20, np.uint8)).save(root / rel)
-            rows.append({"task": "reach-v3", "episode": ep, "clean": f"../clean/{rel}",
+            rows.append({"task": "reach-v3", "episode": ep, "clean": f"{clean_link}/{rel}",
                          "corrupted": f"corrupted/{rel}", "spec": spec})
         (out / "pairs.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
         sets += ["--data", str(out)]
@@ -264,23 +266,3 @@ def test_identity_pairs_count_each_shared_clean_frame_once(tmp_path):
            "--crop", "32", "--epochs", "1", "--mask-gate", "--identity-pairs"])
     config = json.loads((run / "config.json").read_text())
     assert config["train_pairs"] == 4 * 2 + 4  # 4 training episodes x 2 sets, + their 4 clean frames
-
-
-def test_identity_pairs_count_a_frame_once_when_each_set_has_its_own_copy(tmp_path):
-    """The crt-dataset pair layout with a clean/ copy inside every set."""
-    sets = []
-    for spec in ("water-drops", "centered-square"):
-        out, rows = tmp_path / spec, []
-        for ep in range(5):
-            rel = f"reach-v3/ep{ep:06d}/corner2/000000.png"
-            for root in (out / "clean", out / "corrupted"):
-                (root / rel).parent.mkdir(parents=True, exist_ok=True)
-                Image.fromarray(np.full((32, 32, 3), ep * 20, np.uint8)).save(root / rel)
-            rows.append({"task": "reach-v3", "episode": ep, "clean": f"clean/{rel}",
-                         "corrupted": f"corrupted/{rel}", "spec": spec})
-        (out / "pairs.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
-        sets += ["--data", str(out)]
-    run = tmp_path / "run"
-    train(["--preset", "tiny", *sets, "--out", str(run), "--amp", "none", "--quiet", "--batch-size", "2",
-           "--crop", "32", "--epochs", "1", "--mask-gate", "--identity-pairs"])
-    assert json.loads((run / "config.json").read_text())["train_pairs"] == 4 * 2 + 4

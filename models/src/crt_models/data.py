@@ -101,6 +101,13 @@ def read_pairs(root: str | Path) -> list[Pair]:
     return pairs
 
 
+def clean_frame_key(pair: Pair) -> str:
+    """One clean frame, whichever paired set names it: the sets of a benchmark hold the same clean
+    frames (through ../ or each in its own copy), so a frame is the tail of its path,
+    `<benchmark>/<task>/ep<k>/<camera>/<step>.png`."""
+    return "/".join(pair.clean.parts[-5:])
+
+
 def split_pairs(pairs: list[Pair], val_fraction: float = 0.2, seed: int = 0) -> tuple[list[Pair], list[Pair]]:
     """The seeded 80/20 split, by episode where there are enough episodes."""
     groups = sorted({p.group for p in pairs})

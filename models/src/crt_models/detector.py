@@ -30,7 +30,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from crt_models.data import load_rgb, read_pairs, to_tensor
+from crt_models.data import clean_frame_key, load_rgb, read_pairs, to_tensor
 
 # The stem's 4x4 stride-4 patches need sides that are multiples of 4; the padded stride-2 blocks
 # after it take any size.
@@ -96,11 +96,10 @@ def samples(roots: list[str], seed: int):
     kinds = sorted({p.corruption for p in pairs})
 
     def expand(subset):
-        # Each paired set carries its own copy of the clean frames: count every frame once, by
-        # its path inside its set.
+        # Each paired set carries its own copy of the clean frames: count every frame once.
         cleans: dict[str, Path] = {}
         for p in subset:
-            cleans.setdefault("/".join(p.clean.parts[-5:]), p.clean)
+            cleans.setdefault(clean_frame_key(p), p.clean)
         negatives = [(path, 0.0, -1) for _, path in sorted(cleans.items())]
         return negatives + [(p.corrupted, 1.0, kinds.index(p.corruption)) for p in subset]
 

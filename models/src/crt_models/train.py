@@ -41,7 +41,7 @@ from tqdm import tqdm
 from . import discriminator as disc_mod
 from . import generator as gen_mod
 from .checkpoint import init_generator_from, load_training_state, save_checkpoint
-from .data import Pair, PairedCrops, corruption_labels, read_pairs, split_pairs
+from .data import Pair, PairedCrops, clean_frame_key, corruption_labels, read_pairs, split_pairs
 
 
 # -------------------------------------------------------------------------------------- config
@@ -228,10 +228,8 @@ def train(argv: list[str] | None = None) -> dict:
         val_pairs += va
     labels = corruption_labels(train_pairs + val_pairs)
     if args.identity_pairs:
-        # Training side only: validation and --select stay about corrupted frames.
-        # One per frame: the sets of a benchmark hold the same clean frames (through ../ or each in
-        # its own copy), so a frame is its episode, camera folder and file name.
-        unique = {(p.group, p.clean.parent.name, p.clean.name): p for p in train_pairs}
+        # Training side only: validation and --select stay about corrupted frames. One per frame.
+        unique = {clean_frame_key(p): p for p in train_pairs}
         train_pairs += [Pair(p.clean, p.clean, IDENTITY, p.group) for _, p in sorted(unique.items())]
         labels = labels + [IDENTITY]
     gcfg = gen_mod.get_config(args.preset, **({"mask_gate": True} if args.mask_gate else {}))
@@ -398,7 +396,7 @@ def train(argv: list[str] | None = None) -> dict:
                 print(f"crt-train: epoch {epoch + 1} step {state['step']} val PSNR/SSIM: {line}", flush=True)
                 state["best_psnr"] = max(state["best_psnr"], metrics["mean"]["psnr"])
                 score = selection_score(metrics, args.select)
-                if score > state.get("best_score", -math.inf):
+                if score > state["best_score"]:
                     state["best_score"] = score
                     with open(out / "best.json", "w") as f:
                         json.dump({"epoch": epoch + 1, "select": args.select, "score": score}, f)
