@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup protos build run test test-rust test-python lint fixtures gallery
+.PHONY: setup protos build run test test-rust test-python lint fixtures gallery flake-check
 
 setup:
 	scripts/setup.sh
@@ -20,6 +20,11 @@ test: setup
 	cargo test --workspace --locked
 	$(VENV)/bin/pytest -q sim-bridge/tests tests
 	$(VENV)/bin/pytest -q models/tests
+
+# Every fast suite 20 times with every core kept busy; prints each test that failed at least once.
+# Not part of CI: run it on a change that touches timing. Options: scripts/flake-check.py --help.
+flake-check: setup
+	scripts/flake-check.py --contention $(FLAKE_ARGS)
 
 lint:
 	cargo fmt --all --check

@@ -13,10 +13,10 @@ adds the memory bound on a real node process.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
+from conditions import health_until, until
 from procmem import status_kib
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
@@ -30,12 +30,6 @@ FRAME_MIB = SIDE * SIDE * 3 * len(CAMERAS) / 2**20
 # Generous for what latest-only holds (a frame in work, one pending, Zenoh's reassembly buffer,
 # allocator slack) and far below the burst (BURST * FRAME_MIB ≈ 158 MiB).
 GROWTH_LIMIT_MIB = 24 * FRAME_MIB
-
-
-def health(session) -> dict:
-    for reply in session.get("robot/health/crt-node", timeout=2.0):
-        return json.loads(reply.ok.payload.to_bytes())
-    raise AssertionError("crt-node did not answer its health query")
 
 
 def reset_peak(pid: int) -> bool:
@@ -54,20 +48,31 @@ def test_a_burst_at_a_slow_crt_node_keeps_memory_bounded_and_drops_exactly(port,
     restored = LatestSubscriber.frames(session, "robot/cam/restored")
     frames = [synthetic_frame(step, SIDE, SIDE, CAMERAS) for step in range(4)]
 
+    # Once crt-node's subscriber matches, every frame published reaches it (counted exactly below).
+    assert publisher.wait_for_subscriber(30), "crt-node never subscribed to robot/cam/corrupted"
     # Warm up at the burst's size, so buffers of that size exist before the baseline.
     deadline = time.monotonic() + 60
-    warm = 0
+    warm = published = 0
     while warm < 3:
         assert node.poll() is None, f"crt-node exited: {node.stderr.read()[-2000:]}"
         assert time.monotonic() < deadline, "crt-node never restored a warm-up frame"
         frame = frames[warm % len(frames)]
-        frame.step = 10_000 + warm
+        frame.step = 10_000 + published
         del frame.hops[:]
         publisher.publish(frame, now_unix_ns())
+        published += 1
         if restored.recv(timeout=2.0) is not None:
             warm += 1
-    time.sleep(0.5)
-    before = health(session)["frames"]
+    # A try that timed out may still be in the node or on its way to us: take stock only once
+    # every warm-up frame is accounted for at the node and every one it sent has reached us.
+    before = health_until(
+        session,
+        lambda h: h["frames"]["in"] == published == sum(h["frames"][k] for k in ("out", "dropped", "rejected")),
+        f"all {published} warm-up frames settled",
+        60,
+        process=node,
+    )["frames"]
+    until(lambda: restored.stats.arrived == before["out"], "every warm-up output to arrive", 30, lambda: restored.stats)
     restored_before = restored.stats.arrived
     baseline_kib = status_kib(node.pid)
     peak_is_reset = reset_peak(node.pid)
@@ -80,18 +85,19 @@ def test_a_burst_at_a_slow_crt_node_keeps_memory_bounded_and_drops_exactly(port,
         publisher.publish(frame, now_unix_ns())
     burst_s = time.monotonic() - started
 
-    deadline = time.monotonic() + 60
-    while True:
-        frames_now = health(session)["frames"]
-        arrived = frames_now["in"] - before["in"]
-        settled = sum(frames_now[key] - before[key] for key in ("out", "dropped", "rejected"))
-        if arrived == BURST and settled == BURST:
-            break
-        assert node.poll() is None, "crt-node died in the burst"
-        assert time.monotonic() < deadline, f"burst not accounted for in 60 s: {frames_now}"
-        time.sleep(0.1)
+    def burst_settled(h: dict) -> bool:
+        arrived = h["frames"]["in"] - before["in"]
+        settled = sum(h["frames"][k] - before[k] for k in ("out", "dropped", "rejected"))
+        return arrived == BURST == settled
+
+    frames_now = health_until(session, burst_settled, f"the {BURST}-frame burst settled", 60, process=node)["frames"]
     peak_kib = status_kib(node.pid, "VmHWM" if peak_is_reset else "VmRSS")
-    time.sleep(0.5)
+    # The node counts a frame before it sends it: wait for what it sent to arrive.
+    sent = frames_now["out"] - before["out"]
+    def all_arrived() -> bool:
+        return restored.stats.arrived - restored_before >= sent
+
+    until(all_arrived, f"{sent} restored frames to arrive", 30, lambda: restored.stats)
 
     out = frames_now["out"] - before["out"]
     dropped = frames_now["dropped"] - before["dropped"]
@@ -106,7 +112,9 @@ def test_a_burst_at_a_slow_crt_node_keeps_memory_bounded_and_drops_exactly(port,
     assert out + dropped == BURST
     assert restored.stats.arrived - restored_before == out, "restored frames lost between crt-node and us"
     assert growth_mib < GROWTH_LIMIT_MIB, f"crt-node grew {growth_mib:.1f} MiB in a {BURST}-frame burst"
-    last = None
-    while (received := restored.recv(timeout=0.5)) is not None:
-        last = received.message.step
-    assert last == BURST - 1, "the newest frame was not the last one restored"
+    steps = []
+    while not steps or steps[-1] != BURST - 1:
+        received = restored.recv(timeout=10)
+        assert received is not None, f"the newest frame ({BURST - 1}) was not the last one restored: {steps}"
+        steps.append(received.message.step)
+    assert steps == sorted(steps), f"restored out of order: {steps}"

@@ -11,12 +11,14 @@ never reaches the node at all. After all of them the node still serves the next 
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
+from conditions import health_until, until
+
 from crt_bridge.bus import MAX_MESSAGE_SIZE, HopPublisher, LatestSubscriber, now_unix_ns, open_session
 from crt_bridge.probe import synthetic_frame
+from crt_bridge.validate import decode_frame
 from crt_bridge.wire import ENCODING_RGB8, Frame
 
 FIXTURES = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures"
@@ -52,26 +54,26 @@ def hostile() -> list[tuple[str, bytes]]:
     ]
 
 
-def health(session, timeout: float = 20.0) -> dict:
+def exchange(publisher: HopPublisher, output: LatestSubscriber, step: int, timeout: float = 30.0) -> tuple[Frame, int]:
+    """Publishes good frames of ``step`` until one comes out (discovery may eat the first); returns
+    it and how many were published. Each try waits long enough that a loaded machine's slow
+    restore is not mistaken for a lost frame."""
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for reply in session.get("robot/health/crt-node", timeout=1.0):
-            return json.loads(reply.ok.payload.to_bytes())
-        time.sleep(0.05)
-    raise AssertionError("crt-node did not answer its health query")
-
-
-def exchange(publisher: HopPublisher, output: LatestSubscriber, step: int, timeout: float = 30.0) -> Frame:
-    """Publishes good frames of ``step`` until one comes out (discovery may eat the first). Each
-    try waits long enough that a loaded machine's slow restore is not mistaken for a lost frame."""
-    deadline = time.monotonic() + timeout
+    tries = 0
     while time.monotonic() < deadline:
         publisher.publish(good(step), now_unix_ns())
+        tries += 1
         received = output.recv(timeout=3.0)
         if received is not None:
             assert received.message.step == step
-            return received.message
-    raise AssertionError(f"step {step} never came out")
+            return received.message, tries
+    raise AssertionError(f"step {step} never came out after {tries} tries")
+
+
+def idle(report: dict) -> bool:
+    """Every frame that reached the node was restored, dropped or rejected: none in work."""
+    frames = report["frames"]
+    return frames["in"] == sum(frames[key] for key in ("out", "dropped", "rejected"))
 
 
 def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_bin, spawn):
@@ -79,33 +81,38 @@ def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_b
     session = open_session(port=port)
     publisher = HopPublisher(session, "robot/cam/corrupted", "sim")
     output = LatestSubscriber.frames(session, "robot/cam/restored")
-    exchange(publisher, output, 0)
-    # A second try of step 0 may still be on its way out: let it land before taking stock.
-    while output.recv(timeout=1.0) is not None:
-        pass
-    before = health(session)["frames"]
+    # Once crt-node's subscriber matches, no try is lost on the way in: the node's count of
+    # arrivals can be checked exactly.
+    assert publisher.wait_for_subscriber(20), "crt-node never subscribed to robot/cam/corrupted"
+    _, warm_tries = exchange(publisher, output, 0)
+    # Take stock once every try of step 0 has reached the node and been dealt with.
+    settled = health_until(session, lambda h: h["frames"]["in"] == warm_tries and idle(h), "step 0 settled", 20)
+    before = settled["frames"]
+    expected = [kind for kind, _ in hostile() if kind]
     for kind, payload in hostile():
         publisher.publish_raw(payload)
-        deadline = time.monotonic() + 10
         if kind is None:
-            time.sleep(1.0)  # give a payload that got through time to be counted
-            continue
-        while health(session)["frames"]["rejected_by_kind"].get(kind, 0) <= before["rejected_by_kind"].get(kind, 0):
-            assert node.poll() is None, f"crt-node died on {kind}: {node.stderr.read()[-2000:]}"
-            assert time.monotonic() < deadline, f"{kind} never counted: {health(session)}"
-            time.sleep(0.05)
+            continue  # it never arrives; the count of arrivals below proves it
+        health_until(
+            session,
+            lambda h, kind=kind: h["frames"]["rejected_by_kind"].get(kind, 0) > before["rejected_by_kind"].get(kind, 0),
+            f"a {kind} rejection",
+            10,
+            process=node,
+        )
+    # Step 99 comes out after everything published before it: the over-cap payload has had its
+    # chance to arrive. Arrivals must be the hostile payloads with a kind, and step 99's tries.
     late = output.recv(timeout=0.5)
     assert late is None or late.message.step == 0, "a hostile payload produced a restored frame"
-    assert exchange(publisher, output, 99).step == 99
-    after = health(session)["frames"]
-    expected = [kind for kind, _ in hostile() if kind]
+    _, tries = exchange(publisher, output, 99)
+    arrivals = len(expected) + tries
+    after = health_until(
+        session, lambda h: h["frames"]["in"] - before["in"] == arrivals and idle(h), f"{arrivals} arrivals settled", 20
+    )["frames"]
     assert after["rejected"] - before["rejected"] == len(expected), after
     for kind in expected:
         assert after["rejected_by_kind"][kind] - before["rejected_by_kind"].get(kind, 0) == 1, (kind, after)
     assert "payload_too_large" not in after["rejected_by_kind"], "the over-cap payload reached the node"
-    # in counts arrivals: the hostile payloads that reached the node and the good frame(s) after.
-    accounted = sum(after[k] - before[k] for k in ("rejected", "out", "dropped"))
-    assert after["in"] - before["in"] == accounted, after
     assert node.poll() is None
 
 
@@ -115,13 +122,20 @@ def test_corrupt_node_survives_every_hostile_payload_and_emits_only_good_frames(
     publisher = HopPublisher(session, "robot/cam/raw", "sim")
     output = LatestSubscriber.frames(session, "robot/cam/corrupted")
     exchange(publisher, output, 0)
-    outputs_before = output.stats.arrived
+    # Every output, not only the newest: a hostile payload that produced a frame must show up.
+    outputs: list[int] = []
+    tap = session.declare_subscriber(
+        "robot/cam/corrupted", lambda sample: outputs.append(decode_frame(sample.payload.to_bytes()).step)
+    )
     for kind, payload in hostile():
         publisher.publish_raw(payload)
-        time.sleep(0.2)
         assert node.poll() is None, f"corrupt-node died on {kind}: {node.stderr.read()[-2000:]}"
-    time.sleep(1.0)
-    assert output.stats.arrived == outputs_before, "a hostile payload produced a corrupted frame"
-    frame = exchange(publisher, output, 99)
+    # The node handles its input in order, so step 99's output comes after any a hostile payload
+    # could have made (a late duplicate of step 0 from the first exchange is allowed).
+    frame, _ = exchange(publisher, output, 99)
+    until(lambda: 99 in outputs, "step 99 on the tap", 10, lambda: outputs)
+    tap.undeclare()
+    assert set(outputs[: outputs.index(99)]) <= {0}, f"a hostile payload produced a corrupted frame: {outputs}"
+    assert node.poll() is None, f"corrupt-node died: {node.stderr.read()[-2000:]}"
     assert frame.HasField("corruption") and len(frame.images) == 2
     assert output.stats.rejected == 0

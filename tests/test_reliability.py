@@ -3,6 +3,7 @@ restored stream comes back by itself."""
 
 from __future__ import annotations
 
+import itertools
 import sys
 import time
 from pathlib import Path
@@ -11,6 +12,7 @@ from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_ses
 from crt_bridge.failover import FALLBACK, HOLD, FailoverFrames
 from crt_bridge.probe import synthetic_frame
 
+WARM_UP_EPISODE = 999
 FIXTURE = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures" / "invert-fixed32.onnx"
 
 
@@ -28,16 +30,22 @@ def start_crt_node(spawn, rust_bin, port):
     )
 
 
-def wait_for_crt_node(session, node, timeout: float = 20.0) -> None:
-    """Until crt-node answers its health query (our own fallback subscriber already matches the
-    corrupted key, so matching status cannot tell)."""
+def wait_until_restoring(session, corrupted: HopPublisher, node, timeout: float = 30.0) -> None:
+    """Until a frame has gone through crt-node and back to this session: both routes (ours to
+    the node, the node's to us) exist. Health answering is not enough, and our own fallback
+    subscriber already matches the corrupted key. The warm-up frames are of an episode the
+    tests never ask for, so the failover skips them."""
+    restored = LatestSubscriber.frames(session, "test/restored")
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert node.poll() is None, "crt-node exited"
-        if list(session.get("robot/health/crt-node", timeout=1.0)):
-            return
-        time.sleep(0.05)
-    raise AssertionError("crt-node never answered its health query")
+    try:
+        for attempt in itertools.count():
+            assert node.poll() is None, f"crt-node exited: {node.stderr.read()[-2000:]}"
+            assert time.monotonic() < deadline, f"no frame came back through crt-node in {timeout:.0f} s"
+            corrupted.publish(synthetic_frame(attempt, 32, 32, ["corner2"], episode=WARM_UP_EPISODE), now_unix_ns())
+            if restored.recv(timeout=0.5) is not None:
+                return
+    finally:
+        restored.undeclare()
 
 
 def step_through(publisher, frames: FailoverFrames, episode: int, steps: range, timeout: float = 5.0):
@@ -69,7 +77,7 @@ def test_crt_node_dies_the_consumer_falls_back_and_the_node_rejoins(port, rust_b
     session = open_session(port=port)
     try:
         corrupted, frames = failover_rig(session, primary_timeout=0.5, policy=FALLBACK)
-        wait_for_crt_node(session, node)
+        wait_until_restoring(session, corrupted, node)
         # Healthy: every step restored.
         assert step_through(corrupted, frames, 0, range(0, 5), timeout=20) == ["restored"] * 5
 
@@ -104,7 +112,7 @@ def test_hold_waits_for_the_restored_frame_instead(port, rust_bin, spawn):
         # No crt-node yet: holding means no frame, not a corrupted one.
         corrupted.publish(synthetic_frame(0, 32, 32, ["corner2"]), now_unix_ns())
         assert frames.recv(0, 0, timeout=1.0) is None
-        wait_for_crt_node(session, start_crt_node(spawn, rust_bin, port))
+        wait_until_restoring(session, corrupted, start_crt_node(spawn, rust_bin, port))
         assert step_through(corrupted, frames, 0, range(1, 3), timeout=20) == ["restored"] * 2
         assert frames.stats.fallback_frames == 0
     finally:

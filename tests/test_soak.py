@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conditions import health_until
 from procmem import flatness, status_kib
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
@@ -33,12 +34,6 @@ CAMERAS = ["agentview", "wrist"]
 SAMPLE_PERIOD_S = 1.0
 
 
-def health(session, name: str = "crt-node") -> dict:
-    for reply in session.get(f"robot/health/{name}", timeout=2.0):
-        return json.loads(reply.ok.payload.to_bytes())
-    raise AssertionError(f"{name} did not answer its health query")
-
-
 def test_flatness_judge_catches_a_leak_and_tolerates_jitter():
     """The judge itself: a 6 % climb fails, ±2 % jitter and a warm-up ramp pass."""
     ramp = [50_000 + 5_000 * i for i in range(10)]
@@ -47,6 +42,12 @@ def test_flatness_judge_catches_a_leak_and_tolerates_jitter():
     leak = [100_000 + 100 * i for i in range(61)]  # +6 % over the window
     judged = flatness(ramp + leak, warmup_samples=10)
     assert not judged.flat and judged.high > 0.05
+
+
+def idle(report: dict) -> bool:
+    """Every frame that reached the node was restored, dropped or rejected: none in work."""
+    frames = report["frames"]
+    return frames["in"] == sum(frames[key] for key in ("out", "dropped", "rejected"))
 
 
 def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
@@ -89,7 +90,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     started = time.monotonic()
     next_sample = started
     published = 0
-    before = health(session)["frames"]
+    before = health_until(session, idle, "crt-node idle after the warm-up", 30, process=nodes["crt-node"])["frames"]
     try:
         while (now := time.monotonic()) < started + seconds:
             if now >= next_sample:
@@ -107,8 +108,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
         consumer.join(timeout=5)
     for name, node in nodes.items():
         assert node.poll() is None, f"{name} died during the soak"
-    time.sleep(1.0)  # let the last frames settle before the counters are read
-    final = health(session)
+    final = health_until(session, idle, "crt-node idle after the soak", 30, process=nodes["crt-node"])
     after = final["frames"]
 
     warmup = int(warmup_s / SAMPLE_PERIOD_S)
@@ -151,7 +151,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     # The chain kept flowing (latest-only may drop under load, but not starve the consumer).
     assert received >= 0.25 * published, f"only {received} of {published} frames came out restored"
     # Every frame crt-node took in is accounted for: restored, dropped (counted) or rejected.
-    assert crt_in - crt_accounted in (0, 1), f"crt-node lost frames silently: {after}"
+    assert crt_in == crt_accounted, f"crt-node lost frames silently: {after}"
     for name, j in judged.items():
         assert j.flat, f"{name} RSS not flat: {j.describe()}"
 

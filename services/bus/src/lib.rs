@@ -11,6 +11,7 @@
 //! - [`validate`]: decoding with limits, so a hostile payload is a counted rejection, not a crash;
 //! - [`subscriber`]: a latest-only subscriber (sensor-data semantics: keep the newest, count drops);
 //! - [`publisher`]: a publisher that appends this node's hop before it sends;
+//! - [`query`]: asking a node's queryable, retried until discovery has carried it to us;
 //! - [`shutdown`] and [`logging`]: SIGINT/SIGTERM handling and `tracing` set-up.
 
 pub mod config;
@@ -18,6 +19,7 @@ pub mod fuzz;
 pub mod keys;
 pub mod logging;
 pub mod publisher;
+pub mod query;
 pub mod shutdown;
 pub mod subscriber;
 pub mod validate;

@@ -65,7 +65,36 @@ async fn pair(key: &str) -> Pair {
 async fn recv(subscriber: &LatestSubscriber<Frame>) -> crt_bus::Received<Frame> {
     tokio::time::timeout(TIMEOUT, subscriber.recv())
         .await
-        .expect("no frame arrived in time")
+        .unwrap_or_else(|_| panic!("no frame arrived within {TIMEOUT:?}"))
+}
+
+/// Publishes frames of rising steps, from `first`, until `subscriber` receives one: for links
+/// that are still forming, where a put may find no route yet. Returns the step that arrived.
+async fn publish_until_received(
+    publisher: &HopPublisher,
+    subscriber: &LatestSubscriber<Frame>,
+    first: u64,
+    awaited: &str,
+) -> u64 {
+    let deadline = tokio::time::Instant::now() + TIMEOUT;
+    let mut step = first;
+    loop {
+        publisher.publish(&mut frame(step, 4), 0).await.unwrap();
+        if let Ok(received) =
+            tokio::time::timeout(Duration::from_millis(200), subscriber.recv()).await
+        {
+            assert!(
+                (first..=step).contains(&received.message.step),
+                "a frame from before this exchange: {received:?}"
+            );
+            return received.message.step;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "awaited {awaited} for {TIMEOUT:?}; sent steps {first}..={step}, none arrived"
+        );
+        step += 1;
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -187,12 +216,11 @@ async fn three_peers_mesh_through_the_rendezvous_and_survive_its_holder_leaving(
         .unwrap();
     assert!(publisher.wait_for_subscriber(TIMEOUT).await.unwrap());
 
-    // Gossip gave source and sink a direct link, so the holder can go.
+    // Gossip gave source and sink a direct link, so the holder can go. Frames may find no route
+    // while the routing tables forget the holder, so the source sends until one arrives.
     holder.close().await.unwrap();
     drop(holder);
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    publisher.publish(&mut frame(5, 4), 0).await.unwrap();
-    assert_eq!(recv(&subscriber).await.message.step, 5);
+    publish_until_received(&publisher, &subscriber, 5, "a frame after the holder left").await;
 
     // A node started after the holder left takes the free rendezvous, and the joiners' connect
     // retries bring it into the mesh.
@@ -200,20 +228,7 @@ async fn three_peers_mesh_through_the_rendezvous_and_survive_its_holder_leaving(
     let late = LatestSubscriber::<Frame>::declare(&late_session, "test/mesh", Limits::default())
         .await
         .unwrap();
-    let deadline = tokio::time::Instant::now() + TIMEOUT;
-    let mut step = 6;
-    loop {
-        publisher.publish(&mut frame(step, 4), 0).await.unwrap();
-        if let Ok(received) = tokio::time::timeout(Duration::from_millis(200), late.recv()).await {
-            assert_eq!(received.message.step, step);
-            break;
-        }
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "the late node never joined the mesh"
-        );
-        step += 1;
-    }
+    publish_until_received(&publisher, &late, 1_000, "the late node joining the mesh").await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

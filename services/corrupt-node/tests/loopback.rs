@@ -128,30 +128,18 @@ impl Harness {
 
     /// Queries robot/config/corrupt; Ok is the reply's config, Err the reply_err's text.
     async fn query(&self, config: Option<CorruptionConfig>) -> Result<CorruptionConfig, String> {
-        let deadline = tokio::time::Instant::now() + TIMEOUT;
-        loop {
-            let mut get = self
-                .test_session
-                .get(keys::CONFIG_CORRUPT)
-                .timeout(Duration::from_secs(2));
-            if let Some(config) = &config {
-                get = get.payload(config.encode_to_vec());
-            }
-            let replies = get.await.unwrap();
-            if let Ok(reply) = replies.recv_async().await {
-                return match reply.result() {
-                    Ok(sample) => Ok(CorruptionConfig::decode(&*sample.payload().to_bytes())
-                        .expect("the reply is a CorruptionConfig")),
-                    Err(err) => Err(err.payload().try_to_string().unwrap().into_owned()),
-                };
-            }
-            // No queryable matched yet: discovery still under way.
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "the node never answered"
-            );
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+        let payload = config.map(|config| config.encode_to_vec());
+        let answer = crt_bus::query::ask(
+            &self.test_session,
+            keys::CONFIG_CORRUPT,
+            payload.as_deref(),
+            TIMEOUT,
+        )
+        .await
+        .unwrap_or_else(|err| panic!("corrupt-node's config queryable: {err}"));
+        answer.map(|bytes| {
+            CorruptionConfig::decode(bytes.as_slice()).expect("the reply is a CorruptionConfig")
+        })
     }
 
     async fn stop(mut self) {

@@ -1,7 +1,9 @@
 //! crt-node as a process on a loopback bus: restoration, records, failures, backpressure.
 
+use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use crt_bus::wire::pb::RestorationStatus;
@@ -21,13 +23,41 @@ fn free_port() -> u16 {
     crt_bus::config::free_loopback_port().expect("a free loopback port")
 }
 
-/// A crt-node child process, killed when dropped.
-struct Node(Child);
+/// A crt-node child process, killed when dropped. Its log is drained by a thread (an unread
+/// pipe would block the node once full) and kept, so a failing test can show it.
+struct Node {
+    child: Child,
+    log: Arc<Mutex<String>>,
+}
+
+impl Node {
+    fn spawn(mut command: Command) -> Self {
+        let mut child = command.spawn().expect("crt-node starts");
+        let stderr = child.stderr.take().expect("stderr is piped");
+        let log = Arc::new(Mutex::new(String::new()));
+        let sink = log.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let mut log = sink.lock().unwrap();
+                log.push_str(&line);
+                log.push('\n');
+            }
+        });
+        Self { child, log }
+    }
+
+    /// The last lines the node logged, for failure messages.
+    fn log_tail(&self) -> String {
+        let log = self.log.lock().unwrap();
+        let lines: Vec<&str> = log.lines().collect();
+        lines[lines.len().saturating_sub(20)..].join("\n")
+    }
+}
 
 impl Drop for Node {
     fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 }
 
@@ -82,18 +112,14 @@ struct Harness {
     session: zenoh::Session,
     input: HopPublisher,
     output: LatestSubscriber<Frame>,
-    _node: Node,
+    node: Node,
 }
 
 impl Harness {
     async fn start(model: &str, extra: &[&str]) -> Self {
         crt_bus::logging::init();
         let port = free_port();
-        let node = Node(
-            crt_node(model, port, extra)
-                .spawn()
-                .expect("crt-node starts"),
-        );
+        let node = Node::spawn(crt_node(model, port, extra));
         let session = BusArgs::loopback(port).open().await.unwrap();
         let output = LatestSubscriber::declare(&session, "test/out", Limits::default())
             .await
@@ -103,32 +129,59 @@ impl Harness {
             .unwrap();
         assert!(
             input.wait_for_subscriber(TIMEOUT).await.unwrap(),
-            "crt-node never subscribed"
+            "crt-node never subscribed to test/in within {TIMEOUT:?}; its log:\n{}",
+            node.log_tail()
         );
         Self {
             session,
             input,
             output,
-            _node: node,
+            node,
         }
     }
 
     async fn restore(&self, mut frame: Frame) -> Frame {
+        let step = frame.step;
         self.input.publish(&mut frame, now_unix_ns()).await.unwrap();
-        tokio::time::timeout(TIMEOUT, self.output.recv())
-            .await
-            .expect("no restored frame")
-            .message
+        match tokio::time::timeout(TIMEOUT, self.output.recv()).await {
+            Ok(received) => received.message,
+            Err(_) => panic!(
+                "no restored frame for step {step} within {TIMEOUT:?}; node health: {}; its log:\n{}",
+                self.health().await,
+                self.node.log_tail()
+            ),
+        }
     }
 
+    /// The node's health report, asked until the node's queryable is reachable.
     async fn health(&self) -> serde_json::Value {
-        let replies = self.session.get("robot/health/crt-node").await.unwrap();
-        let reply = tokio::time::timeout(TIMEOUT, replies.recv_async())
+        let answer = crt_bus::query::ask(&self.session, "robot/health/crt-node", None, TIMEOUT)
             .await
-            .expect("health query timed out")
-            .expect("a health reply");
-        let sample = reply.result().expect("an ok reply");
-        serde_json::from_slice(&sample.payload().to_bytes()).unwrap()
+            .unwrap_or_else(|err| panic!("{err}; crt-node's log:\n{}", self.node.log_tail()));
+        let report = answer.expect("health replies are never errors");
+        serde_json::from_slice(&report).expect("health is JSON")
+    }
+
+    /// Asks for health until `settled` holds for the report, and returns that report; fails
+    /// after `patience` with what was awaited and the last report seen.
+    async fn health_until(
+        &self,
+        awaited: &str,
+        patience: Duration,
+        settled: impl Fn(&serde_json::Value) -> bool,
+    ) -> serde_json::Value {
+        let deadline = tokio::time::Instant::now() + patience;
+        loop {
+            let health = self.health().await;
+            if settled(&health) {
+                return health;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "awaited {awaited} for {patience:?}; last health: {health}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
     }
 }
 
@@ -239,14 +292,12 @@ async fn hostile_frames_are_counted_and_the_node_stays_up() {
     {
         harness.input.publish_raw(payload).await.unwrap();
         // One at a time: wait until the node has judged it, so none replaces another unseen.
-        let deadline = tokio::time::Instant::now() + TIMEOUT;
-        while harness.health().await["frames"]["rejected"] != sent as u64 + 1 {
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "payload {sent} never rejected"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        let rejected = sent as u64 + 1;
+        harness
+            .health_until(&format!("{rejected} rejected"), TIMEOUT, |health| {
+                health["frames"]["rejected"] == rejected
+            })
+            .await;
     }
     let good = harness
         .restore(frame(5, vec![gradient("corner2", 8, 8)]))
@@ -273,35 +324,36 @@ async fn frames_faster_than_inference_are_dropped_and_counted_exactly() {
             .unwrap();
     }
     // Wait until every frame is accounted for: published, dropped or rejected.
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
-    let health = loop {
-        let health = harness.health().await;
-        let frames = &health["frames"];
-        let settled = frames["in"] == SENT
-            && frames["out"].as_u64().unwrap() + frames["dropped"].as_u64().unwrap() == SENT;
-        if settled {
-            break health;
-        }
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "frames unaccounted for: {health}"
-        );
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    };
+    let health = harness
+        .health_until(
+            &format!("all {SENT} frames in and out or dropped"),
+            Duration::from_secs(120),
+            |health| {
+                let frames = &health["frames"];
+                frames["in"] == SENT
+                    && frames["out"].as_u64().unwrap() + frames["dropped"].as_u64().unwrap() == SENT
+            },
+        )
+        .await;
     let frames = &health["frames"];
     assert_eq!(frames["rejected"], 0);
     assert!(
         frames["dropped"].as_u64().unwrap() > 0,
         "expected drops: {health}"
     );
-    // The newest frame always survives: latest-only never drops the last one.
-    let mut last = None;
-    while let Ok(received) =
-        tokio::time::timeout(Duration::from_millis(500), harness.output.recv()).await
-    {
-        last = Some(received.message.step);
+    // The newest frame always survives: latest-only never drops the last one. The node counts
+    // a frame before it sends it, so the last one may still be on its way: wait for it.
+    let mut seen = Vec::new();
+    while seen.last() != Some(&(SENT - 1)) {
+        match tokio::time::timeout(TIMEOUT, harness.output.recv()).await {
+            Ok(received) => seen.push(received.message.step),
+            Err(_) => panic!("step {} never came out; came out: {seen:?}", SENT - 1),
+        }
     }
-    assert_eq!(last, Some(SENT - 1));
+    assert!(
+        seen.windows(2).all(|pair| pair[0] < pair[1]),
+        "out of order: {seen:?}"
+    );
 }
 
 fn startup_error(model: PathBuf) -> String {

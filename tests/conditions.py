@@ -1,0 +1,54 @@
+"""What the end-to-end tests wait on: conditions with a deadline, never a sleep, and a failure
+that says what was awaited and what was seen last. A node's health is asked until its queryable
+is reachable (a get before discovery finds no queryable and returns nothing)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from collections.abc import Callable
+
+from crt_bridge import keys
+from crt_bridge.bus import ask
+
+
+def until(condition: Callable[[], object], awaited: str, patience: float, seen: Callable[[], object] | None = None):
+    """Polls ``condition`` until it returns something truthy and returns that; fails after
+    ``patience`` seconds with ``awaited`` and what ``seen()`` reports then."""
+    deadline = time.monotonic() + patience
+    while not (result := condition()):
+        if time.monotonic() >= deadline:
+            report = f"; seen: {seen()}" if seen is not None else ""
+            raise AssertionError(f"awaited {awaited} for {patience:.0f} s{report}")
+        time.sleep(0.01)
+    return result
+
+
+def health(session, node: str = "crt-node", patience: float = 20.0) -> dict:
+    """The node's health report (JSON on ``robot/health/<node>``)."""
+    return json.loads(ask(session, keys.health(node), patience=patience))
+
+
+def health_until(
+    session,
+    settled: Callable[[dict], bool],
+    awaited: str,
+    patience: float,
+    node: str = "crt-node",
+    process: subprocess.Popen | None = None,
+) -> dict:
+    """Asks for health until ``settled(report)`` holds and returns that report. Fails after
+    ``patience`` seconds, or as soon as ``process`` (the node) has exited."""
+    deadline = time.monotonic() + patience
+    while True:
+        report = health(session, node)
+        if settled(report):
+            return report
+        if process is not None and process.poll() is not None:
+            raise AssertionError(
+                f"{node} exited ({process.returncode}) while awaiting {awaited}; last health: {report}"
+            )
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"awaited {awaited} for {patience:.0f} s; last health: {report}")
+        time.sleep(0.05)
