@@ -21,7 +21,8 @@ test: setup
 	$(VENV)/bin/pytest -q sim-bridge/tests tests
 	$(VENV)/bin/pytest -q models/tests
 
-# Every fast suite 20 times with every core kept busy; prints each test that failed at least once.
+# The suites many times (the fast ones 20) with every core kept busy; prints each test that failed
+# at least once with its count.
 # Not part of CI: run it on a change that touches timing. Options: scripts/flake-check.py --help.
 flake-check: setup
 	scripts/flake-check.py --contention $(FLAKE_ARGS)

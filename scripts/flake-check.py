@@ -3,8 +3,8 @@
 failed at least once with how often. Not part of CI: it is how a change that touches timing is
 checked before it lands (`make flake-check`).
 
-    scripts/flake-check.py                         # every fast suite 20 times
-    scripts/flake-check.py --runs 50 --suite crt-node
+    scripts/flake-check.py                         # each default suite its own number of times
+    scripts/flake-check.py --suite crt-node        # crt-node's node tests, 50 times
     scripts/flake-check.py --contention --out bench/results/flake-check.md
     scripts/flake-check.py --suite e2e-slow --runs 3
 
@@ -42,19 +42,20 @@ class Suite:
     timeout_s: int  # one run's limit
 
 
-# The fast suites run 20 times by default; the end-to-end tests that take minutes (the soak, the
-# closed-loop smoke test, model training) fewer, and only when asked for.
+# The fast suites run 20 times by default; the slow ones (the 60 s soak, the closed-loop smoke
+# test, a LIBERO render, the model tests' training and export) fewer.
+SLOW_PYTHON = ["tests/test_soak.py", "tests/test_vla_eval.py", "sim-bridge/tests/test_libero.py"]
+PYTEST_ARGS = (PYTEST, "-q", "-rfE", "-p", "no:cacheprovider")
 SUITES = [
     Suite("rust", ("cargo", "test", "--workspace", "--locked"), 20, "cargo", 900),
-    Suite("crt-node", ("cargo", "test", "--locked", "-p", "crt-node", "--test", "node"), 20, "cargo", 600),
-    Suite("python-bus", (PYTEST, "-q", "-rf", "-p", "no:cacheprovider", "sim-bridge/tests/test_bus.py",
-                         "sim-bridge/tests/test_lockstep.py", "tests/test_cross_language.py", "tests/test_crt_node.py",
-                         "tests/test_hostile_input.py", "tests/test_reliability.py", "tests/test_tls_acl.py",
-                         "tests/test_burst_memory.py"), 20, "pytest", 900),
-    Suite("e2e-slow", (PYTEST, "-q", "-rf", "-p", "no:cacheprovider", "tests/test_soak.py",
-                       "tests/test_vla_eval.py", "tests/test_paired_set.py"), 3, "pytest", 1800),
+    Suite("python", (*PYTEST_ARGS, "sim-bridge/tests", "tests", *(f"--ignore={path}" for path in SLOW_PYTHON)),
+          20, "pytest", 900),
+    Suite("python-slow", (*PYTEST_ARGS, *SLOW_PYTHON), 3, "pytest", 1800),
+    Suite("models", (*PYTEST_ARGS, "models/tests"), 5, "pytest", 900),
+    # Not in the default set: the crt-node suite alone, for the 50-run check of issue #20's race.
+    Suite("crt-node", ("cargo", "test", "--locked", "-p", "crt-node", "--test", "node"), 50, "cargo", 600),
 ]
-FAST = ["rust", "python-bus"]
+DEFAULT = ["rust", "python", "python-slow", "models"]
 
 CARGO_FAILED = re.compile(r"^test (\S+) \.\.\. FAILED$")
 CARGO_BINARY = re.compile(r"^\s+Running (?:unittests )?(\S+)")
@@ -107,7 +108,7 @@ def git(*args: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--suite", action="append", choices=[s.name for s in SUITES],
-                        help=f"suite to run (repeatable; default: {', '.join(FAST)})")
+                        help=f"suite to run (repeatable; default: {', '.join(DEFAULT)})")
     parser.add_argument("--runs", type=int, help="runs per suite (default: the suite's own, 20 for the fast ones)")
     parser.add_argument("--contention", action="store_true", help="keep every core busy while the tests run")
     parser.add_argument("--contention-procs", type=int, default=os.cpu_count() or 1)
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log", type=Path, default=Path("/tmp/flake-check.log"),
                         help="the output of every failed run (default /tmp/flake-check.log)")
     args = parser.parse_args(argv)
-    suites = [s for s in SUITES if s.name in (args.suite or FAST)]
+    suites = [s for s in SUITES if s.name in (args.suite or DEFAULT)]
 
     # Build once first, so no run pays for (or fails on) compilation.
     subprocess.run(["cargo", "build", "--workspace", "--all-targets", "--locked", "-q"], cwd=REPO, check=True)
