@@ -33,7 +33,7 @@ import numpy as np
 import onnxruntime as ort
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
-from crt_bridge.probe import synthetic_frame
+from crt_bridge.tools.probe import synthetic_frame
 
 REPO = Path(__file__).resolve().parents[1]
 

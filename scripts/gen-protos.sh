@@ -3,5 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${1:-.venv/bin/python}
-OUT=sim-bridge/src/crt_bridge/wire
+OUT=sim-bridge/src/crt_bridge/bus/wire
 "$PY" -m grpc_tools.protoc -Iprotos/crt/v1 --python_out="$OUT" --pyi_out="$OUT" protos/crt/v1/messages.proto

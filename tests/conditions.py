@@ -4,13 +4,12 @@ is reachable (a get before discovery finds no queryable and returns nothing)."""
 
 from __future__ import annotations
 
-import json
 import subprocess
 import time
 from collections.abc import Callable
 
-from crt_bridge import keys
-from crt_bridge.bus import ask
+from crt_bridge.bus.health import read_health
+from crt_bridge.bus.wire import MessageCounters, NodeHealth
 
 
 def until(condition: Callable[[], object], awaited: str, patience: float, seen: Callable[[], object] | None = None):
@@ -25,25 +24,35 @@ def until(condition: Callable[[], object], awaited: str, patience: float, seen: 
     return result
 
 
-def health(session, node: str = "crt-node", patience: float = 20.0) -> dict:
-    """The node's health report (JSON on ``robot/health/<node>``)."""
-    return json.loads(ask(session, keys.health(node), patience=patience))
+def health(session, node: str = "crt-node", patience: float = 20.0) -> NodeHealth:
+    """The node's health report (``crt.v1.NodeHealth`` on ``robot/health/<node>``)."""
+    return read_health(session, node, patience=patience)
+
+
+def settled(messages: MessageCounters) -> int:
+    """How many of the messages that arrived are dealt with: published, dropped or rejected."""
+    return messages.out + messages.dropped + messages.rejected
+
+
+def idle(report: NodeHealth) -> bool:
+    """Every message that reached the node was published, dropped or rejected: none in work."""
+    return report.messages.arrived == settled(report.messages)
 
 
 def health_until(
     session,
-    settled: Callable[[dict], bool],
+    condition: Callable[[NodeHealth], bool],
     awaited: str,
     patience: float,
     node: str = "crt-node",
     process: subprocess.Popen | None = None,
-) -> dict:
-    """Asks for health until ``settled(report)`` holds and returns that report. Fails after
+) -> NodeHealth:
+    """Asks for health until ``condition(report)`` holds and returns that report. Fails after
     ``patience`` seconds, or as soon as ``process`` (the node) has exited."""
     deadline = time.monotonic() + patience
     while True:
         report = health(session, node)
-        if settled(report):
+        if condition(report):
             return report
         if process is not None and process.poll() is not None:
             raise AssertionError(

@@ -1,29 +1,23 @@
 """Shared fixtures of the cross-language, end-to-end tests.
 
-The Rust binaries come from ``CRT_BIN_DIR`` (default: ``target/debug``, which ``make build``
-fills); a missing binary fails the test with the command to run, rather than skipping it.
+The Rust binaries are found as every caller finds them (:mod:`crt_bridge.binaries`: ``CRT_BIN_DIR``,
+else the workspace's ``target/debug``); a missing binary fails the test with the command to run,
+rather than skipping it.
 """
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import pytest
 
-from crt_bridge.testing import port, spawn  # noqa: F401 (shared fixtures)
-
-REPO = Path(__file__).resolve().parents[1]
+from crt_bridge.binaries import MissingBinary, rust_binary
 
 
 @pytest.fixture
 def rust_bin():
-    directory = Path(os.environ.get("CRT_BIN_DIR", REPO / "target" / "debug"))
-
     def locate(name: str) -> str:
-        path = directory / name
-        if not path.exists():
-            pytest.fail(f"{path} is missing: build the Rust binaries first (make build)")
-        return str(path)
+        try:
+            return str(rust_binary(name))
+        except MissingBinary as missing:
+            pytest.fail(str(missing))
 
     return locate

@@ -16,11 +16,12 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from conditions import health_until, until
+from conditions import health_until, settled, until
 from procmem import status_kib
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
-from crt_bridge.probe import synthetic_frame
+from crt_bridge.bus.wire import NodeHealth
+from crt_bridge.tools.probe import synthetic_frame
 
 FIXTURES = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures"
 BURST = 120
@@ -67,12 +68,12 @@ def test_a_burst_at_a_slow_crt_node_keeps_memory_bounded_and_drops_exactly(port,
     # every warm-up frame is accounted for at the node and every one it sent has reached us.
     before = health_until(
         session,
-        lambda h: h["frames"]["in"] == published == sum(h["frames"][k] for k in ("out", "dropped", "rejected")),
+        lambda h: h.messages.arrived == published == settled(h.messages),
         f"all {published} warm-up frames settled",
         60,
         process=node,
-    )["frames"]
-    until(lambda: restored.stats.arrived == before["out"], "every warm-up output to arrive", 30, lambda: restored.stats)
+    ).messages
+    until(lambda: restored.stats.arrived == before.out, "every warm-up output to arrive", 30, lambda: restored.stats)
     restored_before = restored.stats.arrived
     baseline_kib = status_kib(node.pid)
     peak_is_reset = reset_peak(node.pid)
@@ -85,29 +86,27 @@ def test_a_burst_at_a_slow_crt_node_keeps_memory_bounded_and_drops_exactly(port,
         publisher.publish(frame, now_unix_ns())
     burst_s = time.monotonic() - started
 
-    def burst_settled(h: dict) -> bool:
-        arrived = h["frames"]["in"] - before["in"]
-        settled = sum(h["frames"][k] - before[k] for k in ("out", "dropped", "rejected"))
-        return arrived == BURST == settled
+    def burst_settled(h: NodeHealth) -> bool:
+        return h.messages.arrived - before.arrived == BURST == settled(h.messages) - settled(before)
 
-    frames_now = health_until(session, burst_settled, f"the {BURST}-frame burst settled", 60, process=node)["frames"]
+    frames_now = health_until(session, burst_settled, f"the {BURST}-frame burst settled", 60, process=node).messages
     peak_kib = status_kib(node.pid, "VmHWM" if peak_is_reset else "VmRSS")
     # The node counts a frame before it sends it: wait for what it sent to arrive.
-    sent = frames_now["out"] - before["out"]
+    sent = frames_now.out - before.out
     def all_arrived() -> bool:
         return restored.stats.arrived - restored_before >= sent
 
     until(all_arrived, f"{sent} restored frames to arrive", 30, lambda: restored.stats)
 
-    out = frames_now["out"] - before["out"]
-    dropped = frames_now["dropped"] - before["dropped"]
+    out = frames_now.out - before.out
+    dropped = frames_now.dropped - before.dropped
     growth_mib = (peak_kib - baseline_kib) / 1024
     print(
         f"burst of {BURST} x {FRAME_MIB:.2f} MiB in {burst_s:.2f} s: {out} restored, {dropped} dropped; "
         f"RSS {baseline_kib / 1024:.1f} MiB, peak {peak_kib / 1024:.1f} MiB "
         f"(+{growth_mib:.1f}, limit {GROWTH_LIMIT_MIB:.0f})"
     )
-    assert frames_now["rejected"] == before["rejected"]
+    assert frames_now.rejected == before.rejected
     assert dropped > 0, "the burst never outran the node: the test proves nothing"
     assert out + dropped == BURST
     assert restored.stats.arrived - restored_before == out, "restored frames lost between crt-node and us"

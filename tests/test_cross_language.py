@@ -7,7 +7,7 @@ import json
 import sys
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
-from crt_bridge.probe import frame_summary, synthetic_frame
+from crt_bridge.tools.probe import frame_summary, synthetic_frame
 
 
 def wait_for_line(stream, needle: str, process) -> None:

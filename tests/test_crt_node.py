@@ -9,8 +9,8 @@ import numpy as np
 import onnxruntime as ort
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
-from crt_bridge.probe import synthetic_frame
-from crt_bridge.wire import RestorationStatus
+from crt_bridge.bus.wire import RestorationStatus
+from crt_bridge.tools.probe import synthetic_frame
 
 FIXTURES = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures"
 

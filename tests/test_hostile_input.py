@@ -14,12 +14,12 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from conditions import health_until, until
+from conditions import health_until, idle, until
 
 from crt_bridge.bus import MAX_MESSAGE_SIZE, HopPublisher, LatestSubscriber, now_unix_ns, open_session
-from crt_bridge.probe import synthetic_frame
-from crt_bridge.validate import decode_frame
-from crt_bridge.wire import ENCODING_RGB8, Frame
+from crt_bridge.bus.validate import decode_frame
+from crt_bridge.bus.wire import ENCODING_RGB8, Frame
+from crt_bridge.tools.probe import synthetic_frame
 
 FIXTURES = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures"
 
@@ -70,12 +70,6 @@ def exchange(publisher: HopPublisher, output: LatestSubscriber, step: int, timeo
     raise AssertionError(f"step {step} never came out after {tries} tries")
 
 
-def idle(report: dict) -> bool:
-    """Every frame that reached the node was restored, dropped or rejected: none in work."""
-    frames = report["frames"]
-    return frames["in"] == sum(frames[key] for key in ("out", "dropped", "rejected"))
-
-
 def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_bin, spawn):
     node = spawn(rust_bin("crt-node"), "--model", str(FIXTURES / "identity-dynamic.onnx"), "--zenoh-port", str(port))
     session = open_session(port=port)
@@ -86,8 +80,9 @@ def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_b
     assert publisher.wait_for_subscriber(20), "crt-node never subscribed to robot/cam/corrupted"
     _, warm_tries = exchange(publisher, output, 0)
     # Take stock once every try of step 0 has reached the node and been dealt with.
-    settled = health_until(session, lambda h: h["frames"]["in"] == warm_tries and idle(h), "step 0 settled", 20)
-    before = settled["frames"]
+    before = health_until(
+        session, lambda h: h.messages.arrived == warm_tries and idle(h), "step 0 settled", 20
+    ).messages
     expected = [kind for kind, _ in hostile() if kind]
     for kind, payload in hostile():
         publisher.publish_raw(payload)
@@ -95,7 +90,7 @@ def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_b
             continue  # it never arrives; the count of arrivals below proves it
         health_until(
             session,
-            lambda h, kind=kind: h["frames"]["rejected_by_kind"].get(kind, 0) > before["rejected_by_kind"].get(kind, 0),
+            lambda h, kind=kind: h.messages.rejected_by_kind.get(kind, 0) > before.rejected_by_kind.get(kind, 0),
             f"a {kind} rejection",
             10,
             process=node,
@@ -107,12 +102,15 @@ def test_crt_node_counts_every_hostile_payload_by_kind_and_stays_up(port, rust_b
     _, tries = exchange(publisher, output, 99)
     arrivals = len(expected) + tries
     after = health_until(
-        session, lambda h: h["frames"]["in"] - before["in"] == arrivals and idle(h), f"{arrivals} arrivals settled", 20
-    )["frames"]
-    assert after["rejected"] - before["rejected"] == len(expected), after
+        session,
+        lambda h: h.messages.arrived - before.arrived == arrivals and idle(h),
+        f"{arrivals} arrivals settled",
+        20,
+    ).messages
+    assert after.rejected - before.rejected == len(expected), after
     for kind in expected:
-        assert after["rejected_by_kind"][kind] - before["rejected_by_kind"].get(kind, 0) == 1, (kind, after)
-    assert "payload_too_large" not in after["rejected_by_kind"], "the over-cap payload reached the node"
+        assert after.rejected_by_kind[kind] - before.rejected_by_kind.get(kind, 0) == 1, (kind, after)
+    assert "payload_too_large" not in after.rejected_by_kind, "the over-cap payload reached the node"
     assert node.poll() is None
 
 

@@ -25,7 +25,7 @@ def clean_set(tmp_path_factory):
 
     if not os.environ.get("MUJOCO_GL") and not (backend_works("egl") or backend_works("osmesa")):
         pytest.skip("no headless OpenGL (neither EGL nor OSMesa): Meta-World cannot render here")
-    from crt_bridge.datasets import record_metaworld
+    from crt_bridge.data.recorders import record_metaworld
 
     out = tmp_path_factory.mktemp("clean")
     record_metaworld(out, TASKS, episodes=1, seed=11, width=SIZE, height=SIZE, cameras=None, every=3)
@@ -33,17 +33,17 @@ def clean_set(tmp_path_factory):
 
 
 def _pairs(clean_set: Path, tmp_path: Path, rust_bin, spec: str, seed: int = 5) -> tuple[Path, list[dict]]:
-    from crt_bridge.datasets import build_pairs
+    from crt_bridge.data.pairs import build_pairs
 
     out = tmp_path / spec.replace(":", "_")
-    count = build_pairs(clean_set, out, spec=spec, seed=seed, binary=rust_bin("crt-corrupt"), jobs=2)
+    count = build_pairs(clean_set, out, spec=spec, seed=seed, binary=rust_bin("crt-corrupt"))
     pairs = _lines(out / "pairs.jsonl")
     assert count == len(pairs) > 0
     return out, pairs
 
 
 def _load(path: Path) -> np.ndarray:
-    from crt_bridge.datasets import read_png
+    from crt_bridge.data.clean_set import read_png
 
     return read_png(path).astype(np.int16)
 
@@ -104,7 +104,7 @@ def test_centered_square_changes_only_the_centre_and_pairs_replay_bit_for_bit(cl
 
 
 def test_pairing_refuses_what_is_not_a_clean_set(tmp_path, rust_bin):
-    from crt_bridge.datasets import build_pairs
+    from crt_bridge.data.pairs import build_pairs
 
     with pytest.raises(FileNotFoundError, match="not a clean set"):
         build_pairs(tmp_path, tmp_path / "out", spec="water-drops", seed=0, binary=rust_bin("crt-corrupt"))

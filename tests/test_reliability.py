@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
-from crt_bridge.failover import FALLBACK, HOLD, FailoverFrames
-from crt_bridge.probe import synthetic_frame
+from crt_bridge.tools.probe import synthetic_frame
+from crt_bridge.vla.failover import FALLBACK, HOLD, FailoverFrames
 
 WARM_UP_EPISODE = 999
 FIXTURE = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures" / "invert-fixed32.onnx"

@@ -22,11 +22,12 @@ import time
 from pathlib import Path
 
 import pytest
-from conditions import health_until
+from conditions import health_until, idle, settled
+from google.protobuf.json_format import MessageToDict
 from procmem import flatness, status_kib
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
-from crt_bridge.probe import synthetic_frame
+from crt_bridge.tools.probe import synthetic_frame
 
 FIXTURES = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures"
 RATE_HZ = 30.0
@@ -42,12 +43,6 @@ def test_flatness_judge_catches_a_leak_and_tolerates_jitter():
     leak = [100_000 + 100 * i for i in range(61)]  # +6 % over the window
     judged = flatness(ramp + leak, warmup_samples=10)
     assert not judged.flat and judged.high > 0.05
-
-
-def idle(report: dict) -> bool:
-    """Every frame that reached the node was restored, dropped or rejected: none in work."""
-    frames = report["frames"]
-    return frames["in"] == sum(frames[key] for key in ("out", "dropped", "rejected"))
 
 
 def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
@@ -90,7 +85,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     started = time.monotonic()
     next_sample = started
     published = 0
-    before = health_until(session, idle, "crt-node idle after the warm-up", 30, process=nodes["crt-node"])["frames"]
+    before = health_until(session, idle, "crt-node idle after the warm-up", 30, process=nodes["crt-node"]).messages
     try:
         while (now := time.monotonic()) < started + seconds:
             if now >= next_sample:
@@ -109,12 +104,12 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     for name, node in nodes.items():
         assert node.poll() is None, f"{name} died during the soak"
     final = health_until(session, idle, "crt-node idle after the soak", 30, process=nodes["crt-node"])
-    after = final["frames"]
+    after = final.messages
 
     warmup = int(warmup_s / SAMPLE_PERIOD_S)
     judged = {name: flatness(values, warmup) for name, values in series.items()}
-    crt_in = after["in"] - before["in"]
-    crt_accounted = sum(after[key] - before[key] for key in ("out", "dropped", "rejected"))
+    crt_in = after.arrived - before.arrived
+    crt_accounted = settled(after) - settled(before)
     summary = {
         "seconds": seconds,
         "rate_hz": RATE_HZ,
@@ -127,8 +122,8 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
         "published": published,
         "achieved_hz": published / seconds,
         "restored_received": received,
-        "crt_node_frames": {"in": crt_in, "accounted": crt_accounted, "dropped": after["dropped"] - before["dropped"]},
-        "crt_node_us": {"inference": final["inference_us"], "hop": final["hop_us"]},
+        "crt_node_frames": {"in": crt_in, "accounted": crt_accounted, "dropped": after.dropped - before.dropped},
+        "crt_node_us": {span.name: MessageToDict(span) for span in final.latency},
         "machine": f"{platform.node()} {os.cpu_count()} CPUs",
         "flatness": {
             name: {

@@ -24,7 +24,7 @@ import pytest
 import zenoh
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns
-from crt_bridge.probe import synthetic_frame
+from crt_bridge.tools.probe import synthetic_frame
 
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy" / "zenoh"

@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from crt_bridge.vla.table import paper_conditions
+from crt_bridge.eval.table import paper_conditions
 
 FIXTURE = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures" / "crt-tiny.onnx"
 UPSTREAM = {"robot/cam/raw": ["sim-bridge"], "robot/cam/corrupted": ["sim-bridge", "corrupt-node"],
@@ -22,7 +22,7 @@ def test_crt_eval_runs_every_condition_over_the_bus(tmp_path, port, rust_bin):
     bin_dir = str(Path(rust_bin("corrupt-node")).parent)
     rust_bin("crt-node")
     result = subprocess.run(
-        [sys.executable, "-m", "crt_bridge.vla.eval", "--task", "reach-v3", "--episodes", "1", "--max-steps", "3",
+        [sys.executable, "-m", "crt_bridge.eval.cli", "--task", "reach-v3", "--episodes", "1", "--max-steps", "3",
          "--size", "120", "--policy.path", str(policy), "--model", str(FIXTURE), "--out", str(out),
          "--zenoh-port", str(port), "--bin-dir", bin_dir, "--vla-record", "--no-progress"],
         capture_output=True, text=True, timeout=420,
@@ -49,13 +49,11 @@ def test_crt_eval_runs_every_condition_over_the_bus(tmp_path, port, rust_bin):
 
 
 def test_the_shipped_models_are_the_default_for_each_benchmark():
-    from crt_bridge.vla.eval import fill_shipped_models, parser
+    from crt_bridge.eval.cli import parser, shipped_models
 
     for benchmark, name in (("LIBERO-10", "libero"), ("Meta-World", "metaworld")):
-        args = parser().parse_args(["--task", "x"])
-        fill_shipped_models(args, benchmark)
-        assert Path(args.model).name == f"{name}.onnx" and Path(args.model).is_file()
-        assert Path(args.detector).name == f"detector-{name}.onnx" and Path(args.detector).is_file()
+        model, detector = shipped_models(parser().parse_args(["--task", "x"]), benchmark)
+        assert model.name == f"{name}.onnx" and model.is_file()
+        assert detector.name == f"detector-{name}.onnx" and detector.is_file()
     given = parser().parse_args(["--model", "mine.onnx", "--detector", "d.onnx"])
-    fill_shipped_models(given, "LIBERO-10")
-    assert (given.model, given.detector) == ("mine.onnx", "d.onnx")
+    assert shipped_models(given, "LIBERO-10") == (Path("mine.onnx"), Path("d.onnx"))

@@ -13,7 +13,8 @@ import pytest
 import torch
 from PIL import Image
 
-from crt_models.detector import CorruptionDetector, export, train
+from crt_models.detector import CorruptionDetector
+from crt_models.train_detector import export, train
 
 
 def test_any_multiple_of_4_gives_one_score_and_k_kind_logits():
@@ -45,6 +46,7 @@ def write_tiny_set(root: Path, episodes: int = 6, frames: int = 4, side: int = 6
                     "episode": episode,
                     "step": step,
                     "task": "tiny",
+                    "camera": "cam",
                 }
             )
     (root / "pairs.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))

@@ -4,7 +4,6 @@ import numpy as np
 
 from crt_models.evaluate import BASELINES, evaluate, known_mask, markdown
 from crt_models.export import main as export
-from crt_models.pairs import main as make_pairs
 
 
 def test_known_mask_marks_changed_pixels():
@@ -26,28 +25,24 @@ def test_telea_fills_lines_and_declines_noise():
     assert BASELINES["telea"](noisy, clean) is None
 
 
-def test_table_has_every_method_and_corruption(tmp_path):
-    pairs = tmp_path / "p"
-    make_pairs(["--synthetic", "16", "--size", "32", "--engine", "python", "--out", str(pairs),
-                "--corruptions", "centered-square;gaussian-noise:0.2"])
+def test_table_has_every_method_and_corruption(tmp_path, make_paired_sets):
+    sets = make_paired_sets(["centered-square", "gaussian-noise:0.2"], episodes=2, steps=8, size=32)
     onnx = tmp_path / "m.onnx"
     assert export(["--random-init", "--preset", "tiny", "--size", "32", "--out", str(onnx)]) == 0
     from crt_models.evaluate import OnnxRestorer
 
     methods = {k: BASELINES[k] for k in ("identity", "median", "telea")} | {"crt": OnnxRestorer(str(onnx))}
-    res = evaluate([str(pairs)], methods, limit=4)
-    assert set(res) == {"centered-square", "gaussian-noise:0.2"}
+    res = evaluate([str(s) for s in sets], methods, limit=4)
+    assert set(res) == {"centered-square:0.3", "gaussian-noise:0.2"}
     assert res["gaussian-noise:0.2"]["telea"] == {"n": 0}
-    assert res["centered-square"]["telea"]["psnr"] > res["centered-square"]["identity"]["psnr"]
+    assert res["centered-square:0.3"]["telea"]["psnr"] > res["centered-square:0.3"]["identity"]["psnr"]
     table = markdown(res, list(methods))
     assert "n/a" in table and table.count("\n") == 3
 
 
-def test_splits_partition_the_set_and_all_scores_every_frame(tmp_path):
-    pairs = tmp_path / "p"
-    make_pairs(["--synthetic", "20", "--size", "16", "--engine", "python", "--out", str(pairs),
-                "--corruptions", "centered-square"])
+def test_splits_partition_the_set_and_all_scores_every_frame(make_paired_sets):
+    (pairs,) = make_paired_sets(["centered-square"], episodes=5, steps=4, size=16)
     methods = {"identity": BASELINES["identity"]}
-    n = {split: evaluate([str(pairs)], methods, limit=None, split=split)["centered-square"]["identity"]["n"]
+    n = {split: evaluate([str(pairs)], methods, limit=None, split=split)["centered-square:0.3"]["identity"]["n"]
          for split in ("val", "train", "all")}
     assert n["val"] > 0 and n["train"] > 0 and n["val"] + n["train"] == n["all"] == 20

@@ -45,7 +45,7 @@ def test_shipped_detector_flags_the_four_it_can_see_and_passes_clean_frames(benc
     import onnxruntime as ort
 
     from crt_models.data import read_pairs
-    from crt_models.detector import load_image
+    from crt_models.train_detector import load_image
 
     session = ort.InferenceSession(str(MODELS / f"detector-{benchmark}.onnx"), providers=["CPUExecutionProvider"])
 

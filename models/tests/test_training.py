@@ -7,37 +7,22 @@ import pytest
 import torch
 from PIL import Image
 
+from conftest import data_args
 from crt_models.checkpoint import init_generator_from, load_generator, read_metadata, save_checkpoint
+from crt_models.config import TRAIN_PRESETS, selection_score
 from crt_models.data import PairedCrops, read_pairs, split_pairs
 from crt_models.discriminator import CRTDiscriminator
 from crt_models.discriminator import get_config as dget
 from crt_models.generator import CRTGenerator
 from crt_models.generator import get_config as gen_config
-from crt_models.pairs import main as make_pairs
-from crt_models.train import TRAIN_PRESETS, corruption_mask, psnr, selection_score, train
+from crt_models.metrics import corruption_mask, psnr
+from crt_models.train import train
 
 
 @pytest.fixture(scope="module")
-def tiny_pairs(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pairs")
-    assert (
-        make_pairs(
-            [
-                "--synthetic",
-                "40",
-                "--size",
-                "32",
-                "--engine",
-                "python",
-                "--out",
-                str(out),
-                "--corruptions",
-                "centered-square;horizontal-lines:0.5",
-            ]
-        )
-        == 0
-    )
-    return out
+def tiny_pairs(make_paired_sets):
+    """5 episodes x 8 frames of 32 px, under two corruptions: 80 pairs in two sets."""
+    return make_paired_sets(["centered-square", "horizontal-lines:0.5"], episodes=5, steps=8, size=32)
 
 
 def test_discriminator_scores_each_image():
@@ -100,6 +85,8 @@ def test_an_episode_is_on_one_side_of_the_split_in_every_set(tmp_path):
                 {
                     "task": "reach-v3",
                     "episode": ep,
+                    "step": 0,
+                    "camera": "corner2",
                     "clean": f"clean/{rel}",
                     "corrupted": f"corrupted/{rel}",
                     "spec": spec,
@@ -118,7 +105,7 @@ def test_an_episode_is_on_one_side_of_the_split_in_every_set(tmp_path):
 
 
 def test_split_is_80_20_and_crops_align(tiny_pairs):
-    pairs = read_pairs(tiny_pairs)
+    pairs = [p for root in tiny_pairs for p in read_pairs(root)]
     assert len(pairs) == 80
     train, val = split_pairs(pairs, 0.2, seed=0)
     assert len(val) == 16 and len(train) == 64
@@ -133,8 +120,7 @@ def test_few_steps_lower_the_loss_and_checkpoint_resumes(tiny_pairs, tmp_path):
     common = [
         "--preset",
         "tiny",
-        "--data",
-        str(tiny_pairs),
+        *data_args(tiny_pairs),
         "--out",
         str(run),
         "--amp",
@@ -172,7 +158,7 @@ def test_psnr():
 def test_mask_gated_training_learns_where_the_frame_is_corrupted(tiny_pairs, tmp_path):
     """--mask-gate: the gate's BCE against x' != x falls, and best.safetensors follows --select."""
     run = tmp_path / "gated"
-    args = ["--preset", "tiny", "--data", str(tiny_pairs), "--out", str(run), "--amp", "none", "--quiet",
+    args = ["--preset", "tiny", *data_args(tiny_pairs), "--out", str(run), "--amp", "none", "--quiet",
             "--batch-size", "4", "--crop", "32", "--lr", "3e-3", "--epochs", "3", "--mask-gate",
             "--select", "worst-gain"]
     result = train(args)
@@ -231,7 +217,7 @@ def test_corruption_mask_and_selection_score():
 
 def test_identity_pairs_join_training_only(tiny_pairs, tmp_path):
     run = tmp_path / "identity"
-    base = ["--preset", "tiny", "--data", str(tiny_pairs), "--amp", "none", "--quiet", "--batch-size", "4",
+    base = ["--preset", "tiny", *data_args(tiny_pairs), "--amp", "none", "--quiet", "--batch-size", "4",
             "--crop", "32", "--epochs", "1", "--mask-gate"]
     train(base + ["--out", str(tmp_path / "plain")])
     train(base + ["--out", str(run), "--identity-pairs"])
@@ -241,7 +227,7 @@ def test_identity_pairs_join_training_only(tiny_pairs, tmp_path):
     assert config["train_pairs"] == plain["train_pairs"] + train_cleans
     assert config["val_pairs"] == plain["val_pairs"]
     val = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["val"]
-    assert "none" not in val and "centered-square" in val
+    assert "none" not in val and "centered-square:0.3" in val
     assert config["identity_pairs"] and "none" not in config["corruptions"]
 
 
@@ -257,8 +243,8 @@ def test_identity_pairs_count_each_clean_frame_once(tmp_path, clean_link):
             for root in (out / clean_link, out / "corrupted"):
                 (root / rel).parent.mkdir(parents=True, exist_ok=True)
                 Image.fromarray(np.full((32, 32, 3), ep * 20, np.uint8)).save(root / rel)
-            rows.append({"task": "reach-v3", "episode": ep, "clean": f"{clean_link}/{rel}",
-                         "corrupted": f"corrupted/{rel}", "spec": spec})
+            rows.append({"task": "reach-v3", "episode": ep, "step": 0, "camera": "corner2",
+                         "clean": f"{clean_link}/{rel}", "corrupted": f"corrupted/{rel}", "spec": spec})
         (out / "pairs.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
         sets += ["--data", str(out)]
     run = tmp_path / "run"

@@ -8,6 +8,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-changed={}", schema.display());
 
     let descriptors = protox::compile([&schema], [&protos])?;
-    prost_build::Config::new().compile_fds(descriptors)?;
+    prost_build::Config::new()
+        // Maps (NodeHealth's counters by kind, its settings) as BTreeMap: sorted, so a report
+        // encodes to the same bytes and prints in the same order every time.
+        .btree_map(["."])
+        .compile_fds(descriptors)?;
     Ok(())
 }

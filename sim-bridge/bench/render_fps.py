@@ -47,7 +47,7 @@ def render_fps(size: int, seconds: float) -> float:
 
 
 def sim_steps_per_s(size: int, steps: int) -> float:
-    from crt_bridge.expert import MetaWorldExpert
+    from crt_bridge.sim.expert import MetaWorldExpert
     from crt_bridge.sim.metaworld import MetaWorldSim
 
     sim = MetaWorldSim("reach-v3", seed=0, width=size, height=size)

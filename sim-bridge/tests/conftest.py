@@ -10,8 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from crt_bridge.testing import port, spawn  # noqa: F401 (shared fixtures)
-
 BIN = Path(sys.executable).parent
 
 

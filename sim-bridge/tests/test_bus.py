@@ -21,9 +21,9 @@ from crt_bridge.bus import (
     open_session,
     session_config,
 )
-from crt_bridge.probe import synthetic_frame
-from crt_bridge.validate import Limits, Rejection, decode_frame
-from crt_bridge.wire import ENCODING_RGB8, Frame
+from crt_bridge.bus.validate import Limits, Rejection, decode_frame
+from crt_bridge.bus.wire import ENCODING_RGB8, Frame
+from crt_bridge.tools.probe import synthetic_frame
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
 KEYS = [

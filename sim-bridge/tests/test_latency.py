@@ -1,7 +1,7 @@
 """crt-latency's arithmetic on hand-made hops."""
 
-from crt_bridge.latency import HopLatencies, markdown, write_report
-from crt_bridge.wire import Hop
+from crt_bridge.bus.hops import HopLatencies, markdown, write_report
+from crt_bridge.bus.wire import Hop
 
 
 def hops(*stamps):

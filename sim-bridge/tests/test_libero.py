@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from crt_bridge import keys
-from crt_bridge.bridge import Bridge, BridgeConfig
-from crt_bridge.bus import HopPublisher, LatestSubscriber, open_session
-from crt_bridge.frames import frame_images
+from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, open_session
+from crt_bridge.bus.frames import frame_images
+from crt_bridge.sim.bridge import Bridge, BridgeConfig
 
 SIZE = 96
 
 
 def test_libero_10_task_publishes_both_cameras_from_its_init_state(gl, port):
-    from crt_bridge.datasets import WorkspaceSweep
+    from crt_bridge.data.recorders import WorkspaceSweep
     from crt_bridge.sim.libero import LiberoSim
 
     sim = LiberoSim("0", seed=0, width=SIZE, height=SIZE)

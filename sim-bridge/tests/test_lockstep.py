@@ -7,9 +7,8 @@ import time
 
 import pytest
 
-from crt_bridge import keys
-from crt_bridge.bridge import Bridge, BridgeConfig
-from crt_bridge.bus import HopPublisher, LatestSubscriber, open_session
+from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, open_session
+from crt_bridge.sim.bridge import Bridge, BridgeConfig
 
 
 def test_lockstep_episode_with_the_expert_across_the_bus_ends_in_success(gl, port, spawn, tmp_path, console_script):
@@ -71,10 +70,10 @@ def test_frames_carry_ids_state_instruction_and_hop(gl, port):
 
     import numpy as np
 
-    from crt_bridge.expert import MetaWorldExpert
-    from crt_bridge.frames import frame_images
+    from crt_bridge.bus.frames import frame_images
+    from crt_bridge.bus.wire import Action
+    from crt_bridge.sim.expert import MetaWorldExpert
     from crt_bridge.sim.metaworld import MetaWorldSim
-    from crt_bridge.wire import Action
 
     session = open_session(port=port)
     sim = MetaWorldSim("reach-v3", seed=9, width=40, height=40, cameras=["corner2", "corner3"])

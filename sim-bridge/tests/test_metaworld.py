@@ -60,8 +60,8 @@ def test_bad_names_are_clear_errors(gl):
 
 
 def test_expert_reaches_success_in_process(gl):
-    from crt_bridge.datasets import expert_episode
-    from crt_bridge.expert import MetaWorldExpert
+    from crt_bridge.data.recorders import expert_episode
+    from crt_bridge.sim.expert import MetaWorldExpert
     from crt_bridge.sim.metaworld import MetaWorldSim
 
     sim = MetaWorldSim("button-press-topdown-v3", seed=1, width=32, height=32)

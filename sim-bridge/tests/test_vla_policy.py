@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from crt_bridge.frames import build_frame
-from crt_bridge.vla.node import Actor, PolicyLoadError, load_policy, resolve_checkpoint
+from crt_bridge.bus.frames import build_frame
+from crt_bridge.vla.policy import Actor, PolicyLoadError, load_policy, resolve_checkpoint
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,8 @@
-"""Table I maths (crt_bridge.vla.table): success rates, relative Δ, the layout, the conditions."""
+"""Table I maths (crt_bridge.eval.table): success rates, relative Δ, the layout, the conditions."""
 
 import pytest
 
-from crt_bridge.vla.table import PAPER_CORRUPTIONS, delta, markdown_table, paper_conditions, success_rate, table_rows
+from crt_bridge.eval.table import PAPER_CORRUPTIONS, delta, markdown_table, paper_conditions, success_rate, table_rows
 
 
 def test_delta_is_relative_to_the_clean_baseline_like_the_paper():

@@ -1,19 +1,22 @@
-"""Paired (corrupted, clean) frame sets: reading, the 80/20 split, crops.
+"""Paired (corrupted, clean) frame sets: the one reader, the one split rule, and crops.
 
-A paired set is a directory. Two layouts are read:
+A paired set is what ``crt-corrupt --pairs CLEAN_SET OUT`` writes (the one writer; its format is
+defined in ``services/corruption/src/bin/crt-corrupt/pairs.rs``)::
 
-1. With a manifest, one JSON object per pair, paths relative to ROOT: `ROOT/pairs.jsonl` (what
-   `crt-dataset pair` of the sim-bridge writes: one corruption spec per set), `ROOT/manifest.jsonl`
-   (`crt-make-pairs`, `crt-corrupt` directory mode) or `ROOT/manifest.json`:
-       {"clean": "clean/ep0000/000012.png", "corrupted": "gaussian-noise_0.2/ep0000/000012.png",
-        "corruption": "gaussian-noise:0.2", "episode": 0, "step": 12, "task": "reach-v3"}
-   Key aliases accepted: clean|clean_path|target, corrupted|corrupted_path|input|path,
-   corruption|spec. `ROOT/manifest.json` holding a list of those objects (or {"pairs": [...]}) too.
-2. Without one: `ROOT/clean/**.png` and `ROOT/<corruption>/**.png` with the same relative paths;
-   the corruption label is the folder name.
+    OUT/meta.json          {"format": "crt-pairs/1", "clean_set", "spec", "seed", "pairs", "writer", ...}
+    OUT/pairs.jsonl        one line per pair, in bus order:
+                           {"task", "episode", "step", "camera", "clean", "corrupted", "spec", "seed"}
+    OUT/clean/<path>       the clean frame (a hard link into the clean set where possible)
+    OUT/corrupted/<path>   its corrupted copy
 
-The split is by episode (all frames of an episode on one side, so neighbouring frames of the same
-trajectory never straddle it), 80/20, seeded; with fewer than 5 episodes it falls back to frames.
+Paths in ``pairs.jsonl`` are relative to OUT. A line may carry more keys (``width``, ``height``);
+it must carry these. One set holds one spec; training reads several sets at once.
+
+The split is by episode, across all the sets read together: the sets of one benchmark share their
+clean frames, so a split per set would let a validation episode's clean frames be training targets
+through another set. All frames of an episode land on one side, so neighbouring frames of the same
+trajectory never straddle it; 80/20, seeded. With fewer than 5 episodes it falls back to clean
+frames (a frame's corrupted copies stay on one side).
 """
 
 from __future__ import annotations
@@ -21,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import random
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,9 +32,8 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset
 
-_CLEAN_KEYS = ("clean", "clean_path", "target")
-_CORRUPTED_KEYS = ("corrupted", "corrupted_path", "input", "path")
-_SPEC_KEYS = ("corruption", "spec")
+PAIRS = "pairs.jsonl"
+REQUIRED_KEYS = ("task", "episode", "step", "camera", "clean", "corrupted", "spec")
 
 
 @dataclass(frozen=True)
@@ -40,76 +41,50 @@ class Pair:
     clean: Path
     corrupted: Path
     corruption: str
-    group: str  # split unit: the episode (or the clean frame's folder)
+    task: str
+    episode: int
+    step: int
+    camera: str
 
-
-def _first(obj: dict, keys: Sequence[str], what: str, where: Path):
-    for k in keys:
-        if k in obj and obj[k] not in (None, ""):
-            return obj[k]
-    raise ValueError(f"{where}: a manifest entry has no {what} (looked for {', '.join(keys)}): {obj}")
-
-
-def _read_manifest(root: Path) -> list[dict] | None:
-    for name in ("pairs.jsonl", "manifest.jsonl"):
-        jl = root / name
-        if jl.exists():
-            return [json.loads(line) for line in jl.read_text().splitlines() if line.strip()]
-    js = root / "manifest.json"
-    if js.exists():
-        data = json.loads(js.read_text())
-        if isinstance(data, dict):
-            data = data.get("pairs") or data.get("frames") or data.get("items") or []
-        return list(data)
-    return None
+    @property
+    def group(self) -> str:
+        """The split unit: the episode (ids are unique across the tasks of a set)."""
+        return f"{self.task}/{self.episode}"
 
 
 def read_pairs(root: str | Path) -> list[Pair]:
-    """Every pair of one paired-set directory."""
+    """Every pair of one paired-set directory, in file order."""
     root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"paired set {root} does not exist")
-    entries = _read_manifest(root)
-    pairs: list[Pair] = []
-    if entries is not None:
-        for e in entries:
-            if "corruption" not in e and "spec" not in e and e.get("kind") == "clean":
-                continue
-            clean = root / _first(e, _CLEAN_KEYS, "clean path", root)
-            corrupted = root / _first(e, _CORRUPTED_KEYS, "corrupted path", root)
-            spec = str(_first(e, _SPEC_KEYS, "corruption", root))
-            # An episode is one group in every set: the sets of one benchmark share their clean
-            # frames, so a split per set would let a validation episode's clean frames be
-            # training targets through another set.
-            episode = e.get("episode")
-            group = (
-                f"{e.get('task', '')}/{episode}" if episode is not None else f"{root}:{clean.parent.relative_to(root)}"
-            )
-            pairs.append(Pair(clean, corrupted, spec, group))
-    else:
-        clean_dir = root / "clean"
-        if not clean_dir.is_dir():
-            raise FileNotFoundError(f"{root}: no pairs.jsonl, manifest.jsonl, manifest.json or clean/ folder")
-        cleans = sorted(clean_dir.rglob("*.png"))
-        for sub in sorted(p for p in root.iterdir() if p.is_dir() and p.name != "clean"):
-            for c in cleans:
-                rel = c.relative_to(clean_dir)
-                if (sub / rel).exists():
-                    pairs.append(Pair(c, sub / rel, sub.name, f"{root}:{rel.parent}"))
+    manifest = root / PAIRS
+    if not manifest.is_file():
+        raise FileNotFoundError(f"{root} is not a paired set: {PAIRS} is missing "
+                                "(make one with crt-corrupt --pairs CLEAN_SET OUT, or crt-dataset pair)")
+    pairs = []
+    for number, line in enumerate(manifest.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            entry = json.loads(line)
+            missing = [key for key in REQUIRED_KEYS if key not in entry]
+            if missing:
+                raise ValueError(f"missing {', '.join(missing)}")
+            pairs.append(Pair(root / entry["clean"], root / entry["corrupted"], str(entry["spec"]), str(entry["task"]),
+                              int(entry["episode"]), int(entry["step"]), str(entry["camera"])))
+        except (ValueError, TypeError) as err:  # json.JSONDecodeError is a ValueError
+            raise ValueError(f"{manifest}:{number}: not a pair line ({err})") from err
     if not pairs:
-        raise ValueError(f"{root}: no (corrupted, clean) pairs found")
+        raise ValueError(f"{manifest}: no pairs")
     return pairs
 
 
 def clean_frame_key(pair: Pair) -> str:
-    """One clean frame, whichever paired set names it: the sets of a benchmark hold the same clean
-    frames (through ../ or each in its own copy), so a frame is the tail of its path,
-    `<benchmark>/<task>/ep<k>/<camera>/<step>.png`."""
-    return "/".join(pair.clean.parts[-5:])
+    """One clean frame, whichever paired set names it: the sets of a benchmark each hold their own
+    link to the same clean frame, so a frame is (task, episode, camera, step)."""
+    return f"{pair.task}/{pair.episode}/{pair.camera}/{pair.step}"
 
 
 def split_pairs(pairs: list[Pair], val_fraction: float = 0.2, seed: int = 0) -> tuple[list[Pair], list[Pair]]:
-    """The seeded 80/20 split, by episode where there are enough episodes."""
+    """The seeded split, by episode where there are enough episodes (see the module's doc)."""
     groups = sorted({p.group for p in pairs})
     rng = random.Random(seed)
     if len(groups) >= 5:
@@ -119,14 +94,18 @@ def split_pairs(pairs: list[Pair], val_fraction: float = 0.2, seed: int = 0) -> 
         train = [p for p in pairs if p.group not in val_groups]
         val = [p for p in pairs if p.group in val_groups]
     else:
-        # Split clean frames (not pairs), so a frame's corrupted copies stay on one side.
-        frames = sorted({str(p.clean) for p in pairs})
+        frames = sorted({clean_frame_key(p) for p in pairs})
         rng.shuffle(frames)
         n_val = max(1, round(len(frames) * val_fraction))
         val_frames = set(frames[:n_val])
-        train = [p for p in pairs if str(p.clean) not in val_frames]
-        val = [p for p in pairs if str(p.clean) in val_frames]
+        train = [p for p in pairs if clean_frame_key(p) not in val_frames]
+        val = [p for p in pairs if clean_frame_key(p) in val_frames]
     return train, val
+
+
+def read_split(roots: list[str | Path], val_fraction: float = 0.2, seed: int = 0) -> tuple[list[Pair], list[Pair]]:
+    """Every pair of every set in ``roots``, split together (one episode, one side, in every set)."""
+    return split_pairs([pair for root in roots for pair in read_pairs(root)], val_fraction, seed)
 
 
 def load_rgb(path: Path) -> np.ndarray:

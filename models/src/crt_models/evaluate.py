@@ -27,10 +27,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
-from .data import load_rgb, read_pairs, split_pairs
-from .train import psnr, ssim_per_image
+from .data import load_rgb, read_pairs, read_split
+from .metrics import image_metrics
 
 MASK_THRESHOLD = 8
 
@@ -84,22 +83,16 @@ class OnnxRestorer:
         return (np.clip(y, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def _metrics(out: np.ndarray, clean: np.ndarray) -> tuple[float, float]:
-    a = torch.from_numpy(out).permute(2, 0, 1)[None].float() / 255
-    b = torch.from_numpy(clean).permute(2, 0, 1)[None].float() / 255
-    return psnr(a, b).item(), ssim_per_image(a, b).item()
-
-
 def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0, split: str = "val") -> dict:
     """{corruption: {method: {"psnr", "ssim", "n", "s_per_frame"}}}."""
+    if split == "all":  # an independent test set, never trained on
+        pairs = [pair for d in data for pair in read_pairs(d)]
+    else:  # the sides of crt-train's split of these same sets
+        train, val = read_split(data, 0.2, seed)
+        pairs = val if split == "val" else train
     by_label: dict[str, list] = {}
-    for d in data:
-        pairs = read_pairs(d)
-        if split != "all":  # "all": an independent test set, never trained on
-            train, val = split_pairs(pairs, 0.2, seed)
-            pairs = val if split == "val" else train
-        for p in pairs:
-            by_label.setdefault(p.corruption, []).append(p)
+    for p in pairs:
+        by_label.setdefault(p.corruption, []).append(p)
     results: dict = {}
     for label, pairs in sorted(by_label.items()):
         if limit and len(pairs) > limit:
@@ -114,7 +107,7 @@ def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0
                 acc[name]["t"] += time.perf_counter() - t0
                 if out is None:
                     continue
-                ps, ss = _metrics(out, clean)
+                ps, ss = image_metrics(out, clean)
                 acc[name]["psnr"].append(ps)
                 acc[name]["ssim"].append(ss)
         results[label] = {

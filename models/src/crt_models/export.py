@@ -88,7 +88,7 @@ def load_frames(folder: str | Path, size: int | None, patch: int, limit: int = 4
 
     files = sorted(Path(folder).rglob("*.png"))[:limit]
     if not files:
-        raise SystemExit(f"crt-export: no .png frames under {folder}")
+        raise FileNotFoundError(f"no .png frames under {folder}")
     out = []
     for f in files:
         a = np.asarray(Image.open(f).convert("RGB"), dtype=np.float32) / 255.0
@@ -169,12 +169,14 @@ def main(argv: list[str] | None = None) -> int:
     cfg = model.cfg
     if args.window:
         if args.window % cfg.patch:
-            raise SystemExit(f"crt-export: --window {args.window} is not a multiple of the patch {cfg.patch}")
+            print(f"crt-export: --window {args.window} is not a multiple of the patch {cfg.patch}", file=sys.stderr)
+            return 2
         model.window = args.window
     multiple = args.window or cfg.patch
     size = args.size or cfg.image_size
     if size % multiple:
-        raise SystemExit(f"crt-export: --size {size} is not a multiple of {multiple}")
+        print(f"crt-export: --size {size} is not a multiple of {multiple}", file=sys.stderr)
+        return 2
     metadata = {
         "crt.interface": "image float32 [N,3,H,W] RGB in [0,1] -> restored float32 [N,3,H,W] in [0,1]",
         "crt.input_size": f"{size}x{size}",
@@ -193,7 +195,11 @@ def main(argv: list[str] | None = None) -> int:
     }
     export_onnx(model, args.out, size=size, dynamic_hw=args.dynamic_hw, metadata=metadata, opset=args.opset)
     if args.frames:
-        images = load_frames(args.frames, size if not args.dynamic_hw else None, multiple)
+        try:
+            images = load_frames(args.frames, size if not args.dynamic_hw else None, multiple)
+        except FileNotFoundError as err:
+            print(f"crt-export: {err}", file=sys.stderr)
+            return 2
         what = f"{len(images)} real frames {tuple(images.shape[2:])} from {args.frames}"
     else:
         images = torch.rand(2, 3, size, size, generator=torch.Generator().manual_seed(1))

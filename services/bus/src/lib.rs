@@ -6,16 +6,18 @@
 //!
 //! - [`wire`]: the protobuf types generated from `protos/crt/v1/messages.proto`, and the clock
 //!   the hops are stamped with;
-//! - [`keys`]: the key expressions;
+//! - [`keys`]: the key expressions (frames and actions published, health and config queried);
 //! - [`config`]: how a node opens its session (embedded loopback peer by default);
 //! - [`validate`]: decoding with limits, so a hostile payload is a counted rejection, not a crash;
 //! - [`subscriber`]: a latest-only subscriber (sensor-data semantics: keep the newest, count drops);
 //! - [`publisher`]: a publisher that appends this node's hop before it sends;
 //! - [`query`]: asking a node's queryable, retried until discovery has carried it to us;
+//! - [`health`]: the one health report (`crt.v1.NodeHealth`) every node serves, and reading it;
 //! - [`shutdown`] and [`logging`]: SIGINT/SIGTERM handling and `tracing` set-up.
 
 pub mod config;
 pub mod fuzz;
+pub mod health;
 pub mod keys;
 pub mod logging;
 pub mod publisher;

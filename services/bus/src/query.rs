@@ -29,6 +29,13 @@ pub struct Unanswered {
     pub last_error: Option<String>,
 }
 
+/// One reply to a query that matched several queryables: the key it came from and its answer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Reply {
+    pub key: String,
+    pub answer: Answer,
+}
+
 /// Queries `key` (with `payload`, if any) until some queryable replies or `patience` runs out;
 /// returns the first reply.
 pub async fn ask(
@@ -37,6 +44,39 @@ pub async fn ask(
     payload: Option<&[u8]>,
     patience: Duration,
 ) -> Result<Answer, Unanswered> {
+    let mut replies = ask_until_answered(session, key, payload, patience, Wanted::First).await?;
+    // `ask_until_answered` returns only once it holds at least one reply.
+    Ok(replies.swap_remove(0).answer)
+}
+
+/// Like [`ask`], for a key that may match several queryables (`robot/health/**`): queries until
+/// some queryable replies, then returns every reply to that query, in the order they came.
+///
+/// "Every" means every queryable discovery had carried to us when that query went out; a node
+/// that joined a moment later answers the next call.
+pub async fn ask_all(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Option<&[u8]>,
+    patience: Duration,
+) -> Result<Vec<Reply>, Unanswered> {
+    ask_until_answered(session, key, payload, patience, Wanted::All).await
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Wanted {
+    First,
+    All,
+}
+
+/// The retry loop of [`ask`] and [`ask_all`]: never returns an empty list.
+async fn ask_until_answered(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Option<&[u8]>,
+    patience: Duration,
+    wanted: Wanted,
+) -> Result<Vec<Reply>, Unanswered> {
     let started = Instant::now();
     let deadline = started + patience;
     let mut attempts = 0;
@@ -52,16 +92,18 @@ pub async fn ask(
         }
         match get.await {
             Ok(replies) => {
-                if let Ok(reply) = replies.recv_async().await {
-                    return Ok(match reply.result() {
-                        Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
-                        Err(err) => Err(err.payload().try_to_string().map_or_else(
-                            |_| format!("{} bytes of non-UTF-8 error", err.payload().len()),
-                            |text| text.into_owned(),
-                        )),
-                    });
+                // The channel closes once every matched queryable has answered, or at the
+                // attempt's timeout; closed with nothing in it, no queryable matched (yet).
+                let mut got = Vec::new();
+                while let Ok(reply) = replies.recv_async().await {
+                    got.push(decode_reply(&reply, key));
+                    if wanted == Wanted::First {
+                        break;
+                    }
                 }
-                // The channel closed with no reply: no queryable matched (yet).
+                if !got.is_empty() {
+                    return Ok(got);
+                }
             }
             Err(err) => last_error = Some(err.to_string()),
         }
@@ -74,6 +116,24 @@ pub async fn ask(
             });
         }
         tokio::time::sleep(RETRY_PAUSE).await;
+    }
+}
+
+/// An ok reply's key and payload, or an error reply's text (its key is the one asked: an error
+/// reply names none).
+fn decode_reply(reply: &zenoh::query::Reply, asked: &str) -> Reply {
+    match reply.result() {
+        Ok(sample) => Reply {
+            key: sample.key_expr().as_str().to_owned(),
+            answer: Ok(sample.payload().to_bytes().into_owned()),
+        },
+        Err(err) => Reply {
+            key: asked.to_owned(),
+            answer: Err(err.payload().try_to_string().map_or_else(
+                |_| format!("{} bytes of non-UTF-8 error", err.payload().len()),
+                |text| text.into_owned(),
+            )),
+        },
     }
 }
 
@@ -102,6 +162,53 @@ mod tests {
             .expect("answered once the queryable is there");
         assert_eq!(answer, Ok(b"here".to_vec()));
         late.await.unwrap();
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn ask_all_returns_every_queryable_s_reply_with_its_key() {
+        crate::logging::init();
+        let bus = BusArgs::loopback(crate::config::free_loopback_port().unwrap());
+        let asker = bus.open().await.unwrap();
+        let answerer = bus.open().await.unwrap();
+        let mut queryables = Vec::new();
+        for name in ["a", "b"] {
+            let key = format!("test/all/{name}");
+            let queryable = answerer.declare_queryable(key.clone()).await.unwrap();
+            queryables.push(tokio::spawn(async move {
+                while let Ok(query) = queryable.recv_async().await {
+                    query.reply(key.clone(), key.clone()).await.unwrap();
+                }
+            }));
+        }
+        // Each asked by name first, so discovery has carried both before the wildcard goes out.
+        for name in ["a", "b"] {
+            let key = format!("test/all/{name}");
+            assert_eq!(
+                ask(&asker, &key, None, Duration::from_secs(20))
+                    .await
+                    .unwrap(),
+                Ok(key.clone().into_bytes())
+            );
+        }
+        let mut replies = ask_all(&asker, "test/all/**", None, Duration::from_secs(20))
+            .await
+            .unwrap();
+        replies.sort_by(|x, y| x.key.cmp(&y.key));
+        let seen: Vec<(&str, Answer)> = replies
+            .iter()
+            .map(|reply| (reply.key.as_str(), reply.answer.clone()))
+            .collect();
+        assert_eq!(
+            seen,
+            [
+                ("test/all/a", Ok(b"test/all/a".to_vec())),
+                ("test/all/b", Ok(b"test/all/b".to_vec())),
+            ]
+        );
+        for task in queryables {
+            task.abort();
+        }
+        drop(answerer);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -9,10 +9,14 @@
 //! an invalid one is answered with an error saying why, and the old config stays. A query
 //! without a payload just reports the current config. See [`control`].
 //!
+//! Its health, a `crt.v1.NodeHealth`, answers on `robot/health/corrupt-node`: frames in,
+//! accepted, rejected by kind, dropped, published and failed; the spec in force; the seed and
+//! how many config changes it took and refused. See [`Node::report`].
+//!
 //! - [`cli`]: the command line;
 //! - [`control`]: the runtime-config protocol (pure: decoding, validation, replies);
 //! - [`corrupt`]: what happens to one frame;
-//! - [`node`]: the loop that ties the subscriber, the queryable and the publisher together.
+//! - [`node`]: the loop that ties the subscriber, the queryables and the publisher together.
 
 pub mod cli;
 pub mod control;
@@ -23,5 +27,7 @@ pub use cli::Cli;
 pub use control::Active;
 pub use node::{Node, NodeStats};
 
-/// This node's name in the hops it stamps.
+/// This node's name in the hops it stamps and in its health key, `robot/health/corrupt-node`.
 pub const NODE_NAME: &str = "corrupt-node";
+/// The `program` of its health report.
+pub const PROGRAM: &str = "corrupt-node";

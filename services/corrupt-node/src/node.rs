@@ -1,16 +1,24 @@
-//! The node: one loop over three sources — raw frames, config queries, the shutdown signal.
+//! The node: one loop over four sources — raw frames, config queries, health queries, the
+//! shutdown signal.
 //!
 //! One task owns the engine, so a config change needs no lock and lands exactly between two
 //! frames: every frame after the reply uses the new spec. Frames come through crt-bus's
 //! latest-only subscriber (a slow node drops stale frames, counted, instead of queueing them,
 //! and hostile payloads are counted rejections); queries through Zenoh's bounded FIFO.
+//!
+//! Health (`crt.v1.NodeHealth` on `robot/health/corrupt-node`) is answered from the same loop,
+//! not from a task of its own: its `corruption` component is the spec in force, which lives in
+//! the engine this loop owns, so a health reply read here always names the spec the next frame
+//! gets (a copy shared with another task could lag a config change). The cost is that a health
+//! query waits for the frame being corrupted, which takes milliseconds.
 
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use anyhow::Result;
-use crt_bus::wire::Frame;
+use crt_bus::health::{counters, Component, HealthQueryable, NodeHealth};
+use crt_bus::wire::{now_unix_ns, Frame};
 use crt_bus::{keys, HopPublisher, LatestSubscriber, Limits, Received, SubscriberStats};
 use crt_corruption::Engine;
 use prost::Message;
@@ -19,7 +27,7 @@ use zenoh::query::{Query, Queryable};
 
 use crate::control::{parse_request, Active, Request};
 use crate::corrupt::corrupt_frame;
-use crate::NODE_NAME;
+use crate::{NODE_NAME, PROGRAM};
 
 /// Counters of what the node did, readable while it runs.
 #[derive(Debug, Default)]
@@ -35,13 +43,15 @@ pub struct Node {
     subscriber: LatestSubscriber<Frame>,
     publisher: HopPublisher,
     queryable: Queryable<FifoChannelHandler<Query>>,
+    health: HealthQueryable,
     engine: Engine,
     stats: Arc<NodeStats>,
 }
 
 impl Node {
-    /// Declares the subscriber, publisher and queryable on `session`.
+    /// Declares the subscriber, publisher and the config and health queryables on `session`.
     pub async fn declare(session: &zenoh::Session, settings: Active) -> Result<Self> {
+        let started_unix_ns = now_unix_ns();
         let subscriber =
             LatestSubscriber::<Frame>::declare(session, keys::CAM_RAW, Limits::default()).await?;
         let publisher = HopPublisher::declare(session, keys::CAM_CORRUPTED, NODE_NAME).await?;
@@ -49,11 +59,13 @@ impl Node {
             .declare_queryable(keys::CONFIG_CORRUPT)
             .await
             .map_err(|err| anyhow::anyhow!("cannot declare {}: {err}", keys::CONFIG_CORRUPT))?;
-        tracing::info!(spec = %settings.spec, seed = settings.seed, "corrupt-node ready");
+        let health = HealthQueryable::declare(session, NODE_NAME, PROGRAM, started_unix_ns).await?;
+        tracing::info!(spec = %settings.spec, seed = settings.seed, health = %health.key(), "corrupt-node ready");
         Ok(Self {
             subscriber,
             publisher,
             queryable,
+            health,
             engine: Engine::new(settings.spec, settings.seed),
             stats: Arc::default(),
         })
@@ -75,7 +87,11 @@ impl Node {
         loop {
             tokio::select! {
                 () = &mut shutdown => {
-                    tracing::info!("corrupt-node stopping");
+                    tracing::info!(
+                        health = ?self.health.stamp(self.report()),
+                        health_reply_errors = self.health.reply_errors(),
+                        "corrupt-node stopping"
+                    );
                     return Ok(());
                 }
                 received = self.subscriber.recv() => self.handle_frame(received).await?,
@@ -83,6 +99,7 @@ impl Node {
                     Ok(query) => self.handle_query(query).await,
                     Err(err) => anyhow::bail!("config queryable closed: {err}"),
                 },
+                query = self.health.recv() => self.health.answer(&query?, self.report()).await,
             }
         }
     }
@@ -133,6 +150,37 @@ impl Node {
         };
         if let Err(err) = sent {
             tracing::warn!("cannot answer config query: {err}");
+        }
+    }
+
+    /// The health report as of now (name, program, pid and start time are stamped by the
+    /// queryable): the raw subscriber's counts with frames published and frames the engine
+    /// refused, the spec in force as the `corruption` component, seed and config counts.
+    pub fn report(&self) -> NodeHealth {
+        let load = |counter: &AtomicU64| counter.load(Ordering::Relaxed);
+        NodeHealth {
+            inputs: vec![self.subscriber.key().to_owned()],
+            outputs: vec![self.publisher.key().to_owned()],
+            messages: Some(counters(
+                &self.subscriber.stats().snapshot(),
+                load(&self.stats.published),
+                load(&self.stats.failed),
+            )),
+            components: vec![Component {
+                role: "corruption".into(),
+                // Canonical (defaults spelled out), as in the frames' records and config replies.
+                id: self.engine.spec().to_string(),
+                ..Component::default()
+            }],
+            settings: [
+                ("seed", self.engine.seed()),
+                ("config_changes", load(&self.stats.config_changes)),
+                ("config_refusals", load(&self.stats.config_refusals)),
+            ]
+            .into_iter()
+            .map(|(name, value)| (name.to_owned(), value.to_string()))
+            .collect(),
+            ..NodeHealth::default()
         }
     }
 

@@ -5,7 +5,8 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
-use corrupt_node::{Active, Node, NodeStats};
+use corrupt_node::{Active, Node, NodeStats, NODE_NAME};
+use crt_bus::health::{Component, MessageCounters, NodeHealth};
 use crt_bus::wire::pb::CorruptionConfig;
 use crt_bus::wire::{Encoding, Frame, Image};
 use crt_bus::{keys, BusArgs, HopPublisher, LatestSubscriber, Limits, SubscriberStats};
@@ -142,11 +143,50 @@ impl Harness {
         })
     }
 
+    /// The node's health report, asked until its queryable is reachable.
+    async fn health(&self) -> NodeHealth {
+        crt_bus::health::read(&self.test_session, NODE_NAME, TIMEOUT)
+            .await
+            .unwrap_or_else(|err| panic!("corrupt-node's health queryable: {err}"))
+    }
+
+    /// Asks for health until `settled` holds for its counters; fails after TIMEOUT with what
+    /// was awaited and the last report seen.
+    async fn health_until(
+        &self,
+        awaited: &str,
+        settled: impl Fn(&MessageCounters) -> bool,
+    ) -> NodeHealth {
+        let deadline = tokio::time::Instant::now() + TIMEOUT;
+        loop {
+            let health = self.health().await;
+            if settled(&counters(&health)) {
+                return health;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "awaited {awaited} for {TIMEOUT:?}; last health: {health:?}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
     async fn stop(mut self) {
         self.stop.take().unwrap().send(()).unwrap();
         let result = tokio::time::timeout(TIMEOUT, self.node).await;
         result.expect("node did not stop").unwrap().unwrap();
     }
+}
+
+fn counters(health: &NodeHealth) -> MessageCounters {
+    health
+        .messages
+        .clone()
+        .unwrap_or_else(|| panic!("a health report without messages: {health:?}"))
+}
+
+fn setting<'a>(health: &'a NodeHealth, name: &str) -> Option<&'a str> {
+    health.settings.get(name).map(String::as_str)
 }
 
 fn config(spec: &str, seed: u64) -> Option<CorruptionConfig> {
@@ -303,5 +343,81 @@ async fn bad_frames_are_counted_rejections_and_the_node_serves_the_next_one() {
     assert!(out.images[0].data != clean_pixels());
     assert!(!harness.node.is_finished(), "the node went down");
     assert_eq!(harness.node_stats.failed.load(Ordering::Relaxed), 0);
+    harness.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_counts_frames_and_refusals_and_names_the_spec_in_force() {
+    let harness = Harness::start("horizontal-lines:0.5", 3).await;
+    // One exchange first: after it, both directions are discovered, so every frame below is
+    // published exactly once (the exchange itself may have resent, hence the baseline).
+    harness.exchange(&frame(1)).await;
+    let base = counters(&harness.health().await);
+    for step in 2..=4 {
+        harness.source.publish(&mut frame(step), 0).await.unwrap();
+        // One at a time, so none replaces another in the node's latest-only slot.
+        let out = base.out + step - 1;
+        harness
+            .health_until(&format!("{out} out"), |messages| messages.out == out)
+            .await;
+    }
+    let mut short = frame(99);
+    short.images[0].data.pop();
+    harness
+        .source
+        .publish_raw(short.encode_to_vec())
+        .await
+        .unwrap();
+    let health = harness
+        .health_until("the short frame rejected", |messages| {
+            messages.rejected == 1
+        })
+        .await;
+
+    assert_eq!(
+        (health.node.as_str(), health.program.as_str(), health.pid),
+        (NODE_NAME, "corrupt-node", std::process::id())
+    );
+    assert!(health.started_unix_ns > 0 && health.started_unix_ns <= crt_bus::wire::now_unix_ns());
+    assert_eq!(health.inputs, [keys::CAM_RAW]);
+    assert_eq!(health.outputs, [keys::CAM_CORRUPTED]);
+    let messages = counters(&health);
+    assert_eq!(messages.out, base.out + 3, "{health:?}");
+    assert_eq!(
+        messages.accepted, messages.out,
+        "every accepted frame went out: {health:?}"
+    );
+    assert_eq!(
+        messages.arrived,
+        messages.accepted + messages.rejected + messages.dropped,
+        "nothing pending, every arrival accounted for: {health:?}"
+    );
+    assert_eq!(
+        messages.rejected_by_kind,
+        [("size_mismatch".to_owned(), 1)].into(),
+        "{health:?}"
+    );
+    assert_eq!(messages.failed, 0, "{health:?}");
+    assert_eq!(
+        health.components,
+        [Component {
+            role: "corruption".into(),
+            id: "horizontal-lines:0.5".into(),
+            ..Component::default()
+        }]
+    );
+    assert_eq!(setting(&health, "seed"), Some("3"));
+    assert_eq!(setting(&health, "config_changes"), Some("0"));
+    assert_eq!(setting(&health, "config_refusals"), Some("0"));
+
+    // Config and health are answered by the same loop, so the report after a config reply
+    // already names what that reply put in force.
+    harness.query(config("water-drops", 5)).await.unwrap();
+    harness.query(config("fog@2", 5)).await.unwrap_err();
+    let health = harness.health().await;
+    assert_eq!(health.components[0].id, "water-drops:8", "{health:?}");
+    assert_eq!(setting(&health, "seed"), Some("5"));
+    assert_eq!(setting(&health, "config_changes"), Some("1"));
+    assert_eq!(setting(&health, "config_refusals"), Some("1"));
     harness.stop().await;
 }

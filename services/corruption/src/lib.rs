@@ -4,8 +4,10 @@
 //! restorer on (corrupted, clean) pairs. Both come from this crate, so the restorer trains on
 //! exactly what the live node emits:
 //!
-//! - [`spec`]: the grammar naming a corruption list (`gaussian-noise:0.2,water-drops`);
-//! - [`corruptions`]: one module per corruption, each working in place on an RGB8 buffer;
+//! - [`spec`]: the grammar naming a corruption list (`gaussian-noise:0.2,water-drops`): the
+//!   text, its parameter checks and errors; it depends on `corruptions`, never the reverse;
+//! - [`corruptions`]: one module per corruption, each working in place on an RGB8 buffer and
+//!   declaring its defaults, ranges and whether it draws per episode, per step or never;
 //! - [`rng`]: counter-based draws from (seed, episode, step, camera), so any frame can be
 //!   replayed bit for bit, lens artifacts stay put for an episode and noise does not;
 //! - [`frame`]: the checked RGB8 view the corruptions work on;

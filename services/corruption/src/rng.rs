@@ -9,10 +9,23 @@
 //! Two kinds of stream separate what lives on the lens from what lives in the signal:
 //! [`DrawKey::per_episode`] ignores the step, so a water drop or a dead pixel sits at the same
 //! place for a whole episode; [`DrawKey::per_step`] includes it, so noise and scan lines are
-//! drawn afresh every frame.
+//! drawn afresh every frame. Each corruption says which it is in its own module, as a
+//! [`Draws`] constant (`DRAWS`), and the dispatch asks [`DrawKey::stream`] for that kind.
 //!
 //! The mixer is SplitMix64 (Steele, Lea & Flood, 2014): cheap, stateless to seed, and good enough
 //! for image artifacts. It is not for anything that must resist an adversary.
+
+/// Which frames share a corruption's draws. Every corruption module declares one as `DRAWS`,
+/// next to what it models, and gets its stream through [`DrawKey::stream`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Draws {
+    /// Once per episode and camera (the step is left out): what sits on the lens or the sensor.
+    PerEpisode,
+    /// Afresh at every step: what happens to the signal of one exposure.
+    PerStep,
+    /// No draws: the same on every frame of every run (a fixed function of the image).
+    Never,
+}
 
 /// Where a frame sits in a run: everything its draws may depend on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -43,10 +56,23 @@ impl DrawKey {
     pub fn per_step(&self, salt: u64) -> Stream {
         Stream::from_words(&[self.seed, self.episode, self.step, self.camera, salt])
     }
+
+    /// The stream of a corruption that draws as `draws`. [`Draws::Never`] gets a stream of its
+    /// salt alone, so even a corruption that drew from it would be what it promises: the same
+    /// on every frame, episode, camera and seed.
+    pub fn stream(&self, draws: Draws, salt: u64) -> Stream {
+        match draws {
+            Draws::PerEpisode => self.per_episode(salt),
+            Draws::PerStep => self.per_step(salt),
+            Draws::Never => Stream::from_words(&[salt, NEVER_DOMAIN]),
+        }
+    }
 }
 
 /// Keeps a per-episode stream from ever equalling a per-step one whose step happens to collide.
 const EPISODE_DOMAIN: u64 = 0x6570_6973_6f64_6521;
+/// The same for the streams of corruptions that never draw.
+const NEVER_DOMAIN: u64 = 0x6e65_7665_7221_2121;
 
 /// FNV-1a of a name: stable across runs, platforms and Rust versions (unlike `DefaultHasher`).
 pub fn hash_name(name: &str) -> u64 {
@@ -160,6 +186,23 @@ mod tests {
         assert_eq!(first(base), first(DrawKey { step: 500, ..base }));
         assert_ne!(first(base), first(DrawKey { episode: 2, ..base }));
         assert_ne!(first(base), first(DrawKey { seed: 8, ..base }));
+    }
+
+    #[test]
+    fn stream_picks_the_kind_of_key_the_corruption_declares() {
+        let base = DrawKey::new(7, 1, 2, "agentview");
+        let first = |key: DrawKey, draws| key.stream(draws, 9).next_u64();
+        assert_eq!(first(base, Draws::PerStep), base.per_step(9).next_u64());
+        assert_eq!(
+            first(base, Draws::PerEpisode),
+            base.per_episode(9).next_u64()
+        );
+        let elsewhere = DrawKey::new(8, 5, 40, "wrist");
+        assert_eq!(first(base, Draws::Never), first(elsewhere, Draws::Never));
+        assert_ne!(
+            first(base, Draws::Never),
+            base.stream(Draws::Never, 10).next_u64()
+        );
     }
 
     #[test]

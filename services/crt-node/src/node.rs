@@ -5,17 +5,22 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
+use crt_bus::health::{Component, HealthQueryable};
 use crt_bus::wire::{now_unix_ns, Frame};
-use crt_bus::{keys, HopPublisher, LatestSubscriber, Limits};
+use crt_bus::{HopPublisher, LatestSubscriber, Limits};
 
 use crate::cli::Args;
 use crate::detector::Detector;
-use crate::health::Health;
+use crate::health::{Health, Setup};
 use crate::model::{LoadOptions, RestorationModel};
 use crate::restorer::Restorer;
 use crate::runtime;
 
+/// The `program` of this node's health report.
+pub const PROGRAM: &str = "crt-node";
+
 pub async fn run(args: Args) -> Result<()> {
+    let started_unix_ns = now_unix_ns();
     let library = runtime::locate(args.ort_lib.as_deref())?;
     let environment = runtime::environment(&library)?;
     let options = LoadOptions {
@@ -28,28 +33,20 @@ pub async fn run(args: Args) -> Result<()> {
         None => None,
     };
     let mut restorer = Restorer::new(model, detector, args.gate())?;
-    let model = restorer.model();
+    let setup = setup(&args, &restorer);
 
     let session = args.bus.open().await?;
     let subscriber =
         LatestSubscriber::<Frame>::declare(&session, &args.input, Limits::default()).await?;
     let publisher = HopPublisher::declare(&session, &args.output, &args.name).await?;
-    let health = Arc::new(Health::new(
-        model.id.clone(),
-        model.sha256.clone(),
-        format!("{:?}", model.provider).to_lowercase(),
-        args.gate().name().to_owned(),
-        args.input.clone(),
-        args.output.clone(),
-        subscriber.stats(),
-    ));
-    let health_key = keys::health(&args.name);
-    let queryable = session
-        .declare_queryable(health_key.clone())
-        .await
-        .map_err(|err| anyhow::anyhow!("cannot declare {health_key}: {err}"))?;
-    let health_task = tokio::spawn(serve_health(queryable, health.clone()));
-    tracing::info!(input = %args.input, output = %args.output, health = %health_key, "crt-node ready");
+    let health = Arc::new(Health::new(setup, subscriber.stats()));
+    // Served from a task of its own, not from the loop below: an inference can hold the loop
+    // for a long time, and a health query must be answered meanwhile (that is when it matters).
+    let reporter = health.clone();
+    let health_server = HealthQueryable::declare(&session, &args.name, PROGRAM, started_unix_ns)
+        .await?
+        .serve(move || reporter.report());
+    tracing::info!(input = %args.input, output = %args.output, health = %health_server.key(), "crt-node ready");
 
     let shutdown = crt_bus::shutdown::signal();
     tokio::pin!(shutdown);
@@ -70,8 +67,11 @@ pub async fn run(args: Args) -> Result<()> {
             () = &mut shutdown => break,
         }
     }
-    health_task.abort();
-    tracing::info!(report = %health.report(), "crt-node stopping");
+    // The last report, as a query would have had it, then no more answers.
+    let last = health_server.stamp(health.report());
+    let reply_errors = health_server.reply_errors();
+    drop(health_server);
+    tracing::info!(health = ?last, health_reply_errors = reply_errors, "crt-node stopping");
     session
         .close()
         .await
@@ -79,14 +79,30 @@ pub async fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-async fn serve_health(
-    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
-    health: Arc<Health>,
-) {
-    while let Ok(query) = queryable.recv_async().await {
-        let report = health.report().to_string();
-        if let Err(err) = query.reply(query.key_expr().clone(), report).await {
-            tracing::warn!("cannot answer health query: {err}");
-        }
+/// What the health report says the node runs: its keys, model and detector (paths as given on
+/// the command line), gate, provider in use and threads.
+fn setup(args: &Args, restorer: &Restorer) -> Setup {
+    let model = restorer.model();
+    Setup {
+        input_key: args.input.clone(),
+        output_key: args.output.clone(),
+        model: Component {
+            role: "model".into(),
+            id: model.id.clone(),
+            sha256: model.sha256.clone(),
+            path: args.model.display().to_string(),
+        },
+        detector: restorer
+            .detector()
+            .zip(args.detector.as_ref())
+            .map(|(detector, path)| Component {
+                role: "detector".into(),
+                id: detector.id.clone(),
+                sha256: detector.sha256.clone(),
+                path: path.display().to_string(),
+            }),
+        gate: args.gate(),
+        provider: format!("{:?}", model.provider).to_lowercase(),
+        threads: args.threads,
     }
 }

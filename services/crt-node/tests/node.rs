@@ -6,6 +6,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use crt_bus::health::{MessageCounters, NodeHealth};
 use crt_bus::wire::pb::RestorationStatus;
 use crt_bus::wire::{now_unix_ns, Encoding, Frame, Image};
 use crt_bus::{BusArgs, HopPublisher, LatestSubscriber, Limits};
@@ -146,7 +147,7 @@ impl Harness {
         match tokio::time::timeout(TIMEOUT, self.output.recv()).await {
             Ok(received) => received.message,
             Err(_) => panic!(
-                "no restored frame for step {step} within {TIMEOUT:?}; node health: {}; its log:\n{}",
+                "no restored frame for step {step} within {TIMEOUT:?}; node health: {:?}; its log:\n{}",
                 self.health().await,
                 self.node.log_tail()
             ),
@@ -154,12 +155,10 @@ impl Harness {
     }
 
     /// The node's health report, asked until the node's queryable is reachable.
-    async fn health(&self) -> serde_json::Value {
-        let answer = crt_bus::query::ask(&self.session, "robot/health/crt-node", None, TIMEOUT)
+    async fn health(&self) -> NodeHealth {
+        crt_bus::health::read(&self.session, "crt-node", TIMEOUT)
             .await
-            .unwrap_or_else(|err| panic!("{err}; crt-node's log:\n{}", self.node.log_tail()));
-        let report = answer.expect("health replies are never errors");
-        serde_json::from_slice(&report).expect("health is JSON")
+            .unwrap_or_else(|err| panic!("{err}; crt-node's log:\n{}", self.node.log_tail()))
     }
 
     /// Asks for health until `settled` holds for the report, and returns that report; fails
@@ -168,8 +167,8 @@ impl Harness {
         &self,
         awaited: &str,
         patience: Duration,
-        settled: impl Fn(&serde_json::Value) -> bool,
-    ) -> serde_json::Value {
+        settled: impl Fn(&NodeHealth) -> bool,
+    ) -> NodeHealth {
         let deadline = tokio::time::Instant::now() + patience;
         loop {
             let health = self.health().await;
@@ -178,11 +177,24 @@ impl Harness {
             }
             assert!(
                 tokio::time::Instant::now() < deadline,
-                "awaited {awaited} for {patience:?}; last health: {health}"
+                "awaited {awaited} for {patience:?}; last health: {health:?}"
             );
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
+}
+
+/// The message counters of a report (every crt-node report has them).
+fn messages(health: &NodeHealth) -> MessageCounters {
+    health
+        .messages
+        .clone()
+        .unwrap_or_else(|| panic!("a health report without messages: {health:?}"))
+}
+
+/// A setting of a report, `None` when it has no such setting.
+fn setting<'a>(health: &'a NodeHealth, name: &str) -> Option<&'a str> {
+    health.settings.get(name).map(String::as_str)
 }
 
 fn statuses(frame: &Frame) -> Vec<RestorationStatus> {
@@ -267,11 +279,24 @@ async fn a_failed_inference_passes_the_frame_on_unrestored_and_flagged() {
     assert_eq!(statuses(&again), vec![RestorationStatus::Restored]);
 
     let health = harness.health().await;
-    assert_eq!(health["frames"]["out"], 3);
-    assert_eq!(health["frames"]["failed"], 1);
-    assert_eq!(health["frames"]["images_failed"], 1);
-    assert_eq!(health["model"]["id"], "reshape8");
-    assert_eq!(health["provider"], "cpu");
+    let counted = messages(&health);
+    assert_eq!((counted.out, counted.failed), (3, 1), "{health:?}");
+    assert_eq!(setting(&health, "images_failed"), Some("1"), "{health:?}");
+    let model = &health.components[0];
+    assert_eq!(
+        (model.role.as_str(), model.id.as_str()),
+        ("model", "reshape8")
+    );
+    assert_eq!(setting(&health, "provider"), Some("cpu"), "{health:?}");
+    // Who answered: the node's identity and its keys.
+    assert_eq!(
+        (health.node.as_str(), health.program.as_str(), health.pid),
+        ("crt-node", "crt-node", harness.node.child.id())
+    );
+    assert_eq!(
+        (health.inputs, health.outputs),
+        (vec!["test/in".to_owned()], vec!["test/out".to_owned()])
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -295,7 +320,7 @@ async fn hostile_frames_are_counted_and_the_node_stays_up() {
         let rejected = sent as u64 + 1;
         harness
             .health_until(&format!("{rejected} rejected"), TIMEOUT, |health| {
-                health["frames"]["rejected"] == rejected
+                messages(health).rejected == rejected
             })
             .await;
     }
@@ -304,10 +329,12 @@ async fn hostile_frames_are_counted_and_the_node_stays_up() {
         .await;
     assert_eq!(good.step, 5);
     let health = harness.health().await;
-    assert_eq!(health["frames"]["rejected"], 3);
-    assert_eq!(health["frames"]["rejected_by_kind"]["malformed"], 1);
-    assert_eq!(health["frames"]["rejected_by_kind"]["bad_dimensions"], 1);
-    assert_eq!(health["frames"]["rejected_by_kind"]["size_mismatch"], 1);
+    let counted = messages(&health);
+    assert_eq!(counted.rejected, 3, "{health:?}");
+    let by_kind = |kind: &str| counted.rejected_by_kind.get(kind).copied();
+    assert_eq!(by_kind("malformed"), Some(1), "{health:?}");
+    assert_eq!(by_kind("bad_dimensions"), Some(1), "{health:?}");
+    assert_eq!(by_kind("size_mismatch"), Some(1), "{health:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -329,18 +356,14 @@ async fn frames_faster_than_inference_are_dropped_and_counted_exactly() {
             &format!("all {SENT} frames in and out or dropped"),
             Duration::from_secs(120),
             |health| {
-                let frames = &health["frames"];
-                frames["in"] == SENT
-                    && frames["out"].as_u64().unwrap() + frames["dropped"].as_u64().unwrap() == SENT
+                let frames = messages(health);
+                frames.arrived == SENT && frames.out + frames.dropped == SENT
             },
         )
         .await;
-    let frames = &health["frames"];
-    assert_eq!(frames["rejected"], 0);
-    assert!(
-        frames["dropped"].as_u64().unwrap() > 0,
-        "expected drops: {health}"
-    );
+    let frames = messages(&health);
+    assert_eq!(frames.rejected, 0, "{health:?}");
+    assert!(frames.dropped > 0, "expected drops: {health:?}");
     // The newest frame always survives: latest-only never drops the last one. The node counts
     // a frame before it sends it, so the last one may still be on its way: wait for it.
     let mut seen = Vec::new();
@@ -446,8 +469,15 @@ async fn the_detect_gate_passes_clean_images_bit_identical_and_restores_the_rest
     assert_eq!(kinds, vec![Some("bright"), Some("dark")]);
 
     let health = harness.health().await;
-    assert_eq!(health["gate"], "detect");
-    assert_eq!(health["frames"]["images_passed_through"], 1);
+    assert_eq!(setting(&health, "gate"), Some("detect"), "{health:?}");
+    assert_eq!(setting(&health, "threshold"), Some("0.5"), "{health:?}");
+    assert_eq!(
+        setting(&health, "images_passed_through"),
+        Some("1"),
+        "{health:?}"
+    );
+    let roles: Vec<&str> = health.components.iter().map(|c| c.role.as_str()).collect();
+    assert_eq!(roles, ["model", "detector"], "{health:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -5,10 +5,17 @@
 //! [`DEFAULT_SIDE`] of the shorter side. The square is the same on every frame (it needs no
 //! draws), which is what a dead sensor region does.
 
+use crate::corruptions::Interval;
 use crate::frame::Rgb8;
+use crate::rng::Draws;
+
+/// A dead sensor region is the same on every frame: nothing to draw.
+pub const DRAWS: Draws = Draws::Never;
 
 /// Side of the square as a fraction of min(H, W): 0.3, i.e. 9 % of a square image's area.
 pub const DEFAULT_SIDE: f64 = 0.3;
+/// The sides a spec may ask for: any share of min(H, W) up to all of it, but not none.
+pub const SIDE_RANGE: Interval = Interval::left_open(0.0, 1.0);
 
 /// The square's top-left corner and side in pixels: `round(side * min(H, W))`, at least one
 /// pixel, centred (when the margins are odd, the extra pixel goes right and below).
@@ -27,7 +34,7 @@ pub fn apply(image: &mut Rgb8<'_>, side: f64) {
 
 pub fn describe() -> String {
     format!(
-        "black square at the image centre; SIDE = fraction of min(H, W), in (0, 1], default \
+        "black square at the image centre; SIDE = fraction of min(H, W), in {SIDE_RANGE}, default \
          {DEFAULT_SIDE}; fixed for every frame"
     )
 }

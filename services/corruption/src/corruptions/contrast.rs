@@ -5,6 +5,10 @@
 use crate::corruptions::tone::apply_curve;
 use crate::corruptions::{table, Severity};
 use crate::frame::Rgb8;
+use crate::rng::Draws;
+
+/// A fixed tone curve around the frame's mean: nothing to draw.
+pub const DRAWS: Draws = Draws::Never;
 
 /// Factor the deviation from the mean is scaled by, per severity (1 would be unchanged).
 pub const SEVERITY: [f64; 5] = [0.75, 0.6, 0.45, 0.3, 0.2];

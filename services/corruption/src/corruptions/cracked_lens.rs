@@ -6,7 +6,10 @@
 
 use crate::corruptions::{table, Severity};
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// The cracks are in the glass: they do not move between frames.
+pub const DRAWS: Draws = Draws::PerEpisode;
 
 /// Impact points, per severity.
 pub const COUNT: [u32; 5] = [1, 2, 3, 5, 8];

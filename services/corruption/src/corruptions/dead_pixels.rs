@@ -6,7 +6,10 @@
 
 use crate::corruptions::{table, Severity};
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// A defective photosite stays where it is on the sensor.
+pub const DRAWS: Draws = Draws::PerEpisode;
 
 /// Share of pixels affected, per severity.
 pub const SEVERITY: [f64; 5] = [0.0005, 0.001, 0.002, 0.005, 0.01];

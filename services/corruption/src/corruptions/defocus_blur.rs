@@ -6,6 +6,10 @@
 
 use crate::corruptions::{table, Scratch, Severity};
 use crate::frame::Rgb8;
+use crate::rng::Draws;
+
+/// The focus error is a fixed setting: nothing to draw.
+pub const DRAWS: Draws = Draws::Never;
 
 /// Disk radius as a fraction of min(H, W), per severity (at least 1 px).
 pub const SEVERITY: [f64; 5] = [0.005, 0.01, 0.015, 0.025, 0.035];

@@ -7,6 +7,10 @@
 use crate::corruptions::tone::apply_curve;
 use crate::corruptions::{table, Severity};
 use crate::frame::Rgb8;
+use crate::rng::Draws;
+
+/// A fixed tone curve in linear light: nothing to draw.
+pub const DRAWS: Draws = Draws::Never;
 
 /// Stops of underexposure, per severity.
 pub const SEVERITY: [f64; 5] = [0.5, 1.0, 1.5, 2.0, 3.0];

@@ -13,7 +13,10 @@
 
 use crate::corruptions::{table, Severity};
 use crate::frame::Rgb8;
-use crate::rng::{DrawKey, Stream};
+use crate::rng::{DrawKey, Draws, Stream};
+
+/// Whether the link stalls is decided anew at every step.
+pub const DRAWS: Draws = Draws::PerStep;
 
 /// Probability that a step repeats the held frame, per severity.
 pub const SEVERITY: [f64; 5] = [0.05, 0.1, 0.2, 0.35, 0.5];

@@ -15,12 +15,18 @@
 
 use std::fmt;
 
-use crate::corruptions::Scratch;
+use crate::corruptions::{Interval, Scratch};
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// Sensor noise is independent from one exposure to the next.
+pub const DRAWS: Draws = Draws::PerStep;
 
 /// The paper's standard deviation, on the [0, 1] intensity scale.
 pub const DEFAULT_STD: f64 = 0.2;
+/// The standard deviations a spec may ask for: above zero (zero is no noise), at most the
+/// whole intensity range.
+pub const STD_RANGE: Interval = Interval::left_open(0.0, 1.0);
 
 /// Bits of a draw that pick a level; a 64-bit draw serves `64 / LEVEL_BITS` bytes.
 const LEVEL_BITS: u32 = 16;
@@ -143,7 +149,7 @@ pub fn normal_quantile(p: f64) -> f64 {
 pub fn describe() -> String {
     format!(
         "zero-mean Gaussian noise per pixel and channel, clipped; STD on the [0, 1] scale, in \
-         (0, 1], default {DEFAULT_STD} (the paper's); fresh every step"
+         {STD_RANGE}, default {DEFAULT_STD} (the paper's); fresh every step"
     )
 }
 

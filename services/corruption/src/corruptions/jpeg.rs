@@ -9,6 +9,10 @@ use image::{ExtendedColorType, ImageFormat};
 
 use crate::corruptions::{table, ApplyError, Severity};
 use crate::frame::Rgb8;
+use crate::rng::Draws;
+
+/// The codec is deterministic: nothing to draw.
+pub const DRAWS: Draws = Draws::Never;
 
 /// JPEG quality (1-100, lower is worse), per severity.
 pub const SEVERITY: [u8; 5] = [70, 45, 25, 15, 8];

@@ -6,7 +6,10 @@
 use crate::corruptions::blob::{self, Blob};
 use crate::corruptions::{table, Scratch, Severity};
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// Grease and dust stay on the glass for the whole episode.
+pub const DRAWS: Draws = Draws::PerEpisode;
 
 /// Smudges per image, per severity.
 pub const COUNT: [u32; 5] = [2, 3, 5, 7, 10];

@@ -1,21 +1,23 @@
 //! The corruptions, one module each, and the types that name them.
 //!
-//! Two families share one grammar (see [`crate::spec`]):
+//! Two families, written and read in one grammar by [`crate::spec`] (which depends on this
+//! module, never the reverse):
 //!
 //! - [`Paper`]: the five of the CRT paper (section IV-A), each with one continuous parameter
 //!   whose default is the paper's setting;
 //! - [`Extended`]: what a robotics engineer would also test against, each at a [`Severity`]
 //!   from 1 (mild) to 5 (severe), with the per-severity values in the module's `SEVERITY` table.
 //!
-//! Every module exposes `apply(image, …)` working in place on the RGB8 buffer, and a
-//! `describe()` line for `crt-corrupt --list` built from the same constants the code uses, so
-//! the documentation cannot drift from the behaviour.
+//! Every module exposes `apply(image, …)` working in place on the RGB8 buffer, a `describe()`
+//! line for `crt-corrupt --list` built from the same constants the code uses (so the
+//! documentation cannot drift from the behaviour), its defaults and ranges as constants, and
+//! `DRAWS`: whether what it models is drawn once per episode, at every step, or never
+//! ([`Draws`]). The dispatch below gives each the stream its `DRAWS` names.
 
 use std::fmt;
 
 use crate::frame::Rgb8;
-use crate::rng::{hash_name, DrawKey};
-use crate::spec::SpecError;
+use crate::rng::{hash_name, DrawKey, Draws};
 
 mod blob;
 mod tone;
@@ -90,65 +92,14 @@ impl Paper {
         Self::ALL.into_iter().find(|paper| paper.name() == name)
     }
 
-    /// How to write it, e.g. `gaussian-noise[:STD]`.
-    pub fn usage(&self) -> String {
-        let param = match self {
-            Self::CenteredSquare { .. } => "SIDE",
-            Self::GaussianNoise { .. } => "STD",
-            Self::HorizontalLines { .. } => "FRACTION",
-            Self::WaterDrops { .. } => "COUNT",
-        };
-        format!("{}[:{param}]", self.name())
-    }
-
-    /// This corruption with `param` parsed and range-checked (`None`: keep the default).
-    pub fn with_param(self, param: Option<&str>) -> Result<Self, SpecError> {
-        let Some(text) = param else {
-            return Ok(self);
-        };
-        let bad = |expected: &str| SpecError::BadParameter {
-            name: self.name().into(),
-            value: text.into(),
-            expected: expected.into(),
-        };
-        let fraction = |expected: &str, low_inclusive: bool| {
-            let value: f64 = text.trim().parse().map_err(|_| bad(expected))?;
-            let low_ok = if low_inclusive {
-                value >= 0.0
-            } else {
-                value > 0.0
-            };
-            if value.is_finite() && low_ok && value <= 1.0 {
-                Ok(value)
-            } else {
-                Err(bad(expected))
-            }
-        };
-        Ok(match self {
-            Self::CenteredSquare { .. } => Self::CenteredSquare {
-                side: fraction("SIDE must be in (0, 1], a fraction of min(H, W)", false)?,
-            },
-            Self::GaussianNoise { .. } => Self::GaussianNoise {
-                std: fraction(
-                    "STD must be in (0, 1], on the [0, 1] intensity scale",
-                    false,
-                )?,
-            },
-            Self::HorizontalLines { .. } => Self::HorizontalLines {
-                fraction: fraction("FRACTION must be in [0, 1], the share of rows", true)?,
-            },
-            Self::WaterDrops { .. } => {
-                let expected = format!(
-                    "COUNT must be a whole number in 1..={}",
-                    water_drops::MAX_COUNT
-                );
-                let count: u32 = text.trim().parse().map_err(|_| bad(&expected))?;
-                if !(1..=water_drops::MAX_COUNT).contains(&count) {
-                    return Err(bad(&expected));
-                }
-                Self::WaterDrops { count }
-            }
-        })
+    /// Whether it is drawn per episode, per step or never: its module's `DRAWS`.
+    pub fn draws(&self) -> Draws {
+        match self {
+            Self::CenteredSquare { .. } => centered_square::DRAWS,
+            Self::GaussianNoise { .. } => gaussian_noise::DRAWS,
+            Self::HorizontalLines { .. } => horizontal_lines::DRAWS,
+            Self::WaterDrops { .. } => water_drops::DRAWS,
+        }
     }
 
     /// The `--list` line: what it does and every default it uses.
@@ -221,6 +172,26 @@ impl Extended {
             .find(|extended| extended.name() == name)
     }
 
+    /// Whether it is drawn per episode, per step or never: its module's `DRAWS`.
+    pub fn draws(&self) -> Draws {
+        match self {
+            Self::DeadPixels => dead_pixels::DRAWS,
+            Self::SaltAndPepper => salt_and_pepper::DRAWS,
+            Self::MotionBlur => motion_blur::DRAWS,
+            Self::DefocusBlur => defocus_blur::DRAWS,
+            Self::Jpeg => jpeg::DRAWS,
+            Self::Brightness => brightness::DRAWS,
+            Self::Contrast => contrast::DRAWS,
+            Self::Exposure => exposure::DRAWS,
+            Self::VerticalLines => vertical_lines::DRAWS,
+            Self::ScanlineDropout => scanline_dropout::DRAWS,
+            Self::LensDirt => lens_dirt::DRAWS,
+            Self::CrackedLens => cracked_lens::DRAWS,
+            Self::FrameFreeze => frame_freeze::DRAWS,
+        }
+    }
+
+    /// The `--list` line: what it does and every default it uses.
     pub fn describe(&self) -> String {
         match self {
             Self::DeadPixels => dead_pixels::describe(),
@@ -249,10 +220,6 @@ impl Severity {
         (1..=5).contains(&level).then_some(Self(level))
     }
 
-    pub fn parse(text: &str) -> Option<Self> {
-        text.trim().parse().ok().and_then(Self::new)
-    }
-
     pub fn level(&self) -> u8 {
         self.0
     }
@@ -260,6 +227,43 @@ impl Severity {
     /// This severity's entry of a five-entry table.
     pub fn pick<T: Copy>(&self, table: &[T; 5]) -> T {
         table[usize::from(self.0 - 1)]
+    }
+}
+
+/// The values a paper parameter may take: from `low` (included or not) up to `high`
+/// (included). A corruption declares its range; the spec grammar checks parsed text against
+/// it, and `describe()` prints it (`(0, 1]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Interval {
+    pub low: f64,
+    pub low_included: bool,
+    pub high: f64,
+}
+
+impl Interval {
+    /// `(low, high]`.
+    pub const fn left_open(low: f64, high: f64) -> Self {
+        Self {
+            low,
+            low_included: false,
+            high,
+        }
+    }
+
+    /// `[low, high]`.
+    pub const fn closed(low: f64, high: f64) -> Self {
+        Self {
+            low,
+            low_included: true,
+            high,
+        }
+    }
+}
+
+impl fmt::Display for Interval {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let open = if self.low_included { '[' } else { '(' };
+        write!(f, "{open}{}, {}]", self.low, self.high)
     }
 }
 
@@ -271,22 +275,6 @@ pub(crate) fn table<T: fmt::Display>(table: &[T; 5]) -> String {
         .map(|(i, value)| format!("@{}: {value}", i + 1))
         .collect::<Vec<_>>()
         .join(", ")
-}
-
-impl fmt::Display for Corruption {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Self::Paper(paper) => match paper {
-                Paper::CenteredSquare { side } => write!(f, "{}:{side}", paper.name()),
-                Paper::GaussianNoise { std } => write!(f, "{}:{std}", paper.name()),
-                Paper::HorizontalLines { fraction } => write!(f, "{}:{fraction}", paper.name()),
-                Paper::WaterDrops { count } => write!(f, "{}:{count}", paper.name()),
-            },
-            Self::Extended(extended, severity) => {
-                write!(f, "{}@{}", extended.name(), severity.level())
-            }
-        }
-    }
 }
 
 /// Buffers reused from frame to frame, so a warm engine allocates nothing per frame for most
@@ -338,7 +326,15 @@ impl Corruption {
         }
     }
 
-    /// Applies this corruption to `image` in place.
+    /// Whether it is drawn per episode, per step or never: its module's `DRAWS`.
+    pub fn draws(&self) -> Draws {
+        match self {
+            Self::Paper(paper) => paper.draws(),
+            Self::Extended(extended, _) => extended.draws(),
+        }
+    }
+
+    /// Applies this corruption to `image` in place, with the stream its `DRAWS` names.
     pub fn apply(&self, image: &mut Rgb8<'_>, cx: Context<'_>) -> Result<(), ApplyError> {
         let Context {
             key,
@@ -346,44 +342,35 @@ impl Corruption {
             scratch,
             held,
         } = cx;
+        let stream = key.stream(self.draws(), salt);
         match *self {
             Self::Paper(Paper::CenteredSquare { side }) => centered_square::apply(image, side),
             Self::Paper(Paper::GaussianNoise { std }) => {
-                gaussian_noise::apply(image, std, key.per_step(salt), scratch)
+                gaussian_noise::apply(image, std, stream, scratch)
             }
             Self::Paper(Paper::HorizontalLines { fraction }) => {
-                horizontal_lines::apply(image, fraction, key.per_step(salt), scratch)
+                horizontal_lines::apply(image, fraction, stream, scratch)
             }
             Self::Paper(Paper::WaterDrops { count }) => {
-                water_drops::apply(image, count, key.per_episode(salt), scratch)
+                water_drops::apply(image, count, stream, scratch)
             }
             Self::Extended(extended, severity) => match extended {
-                Extended::DeadPixels => dead_pixels::apply(image, severity, key.per_episode(salt)),
-                Extended::SaltAndPepper => {
-                    salt_and_pepper::apply(image, severity, key.per_step(salt))
-                }
-                Extended::MotionBlur => {
-                    motion_blur::apply(image, severity, key.per_step(salt), scratch)
-                }
+                Extended::DeadPixels => dead_pixels::apply(image, severity, stream),
+                Extended::SaltAndPepper => salt_and_pepper::apply(image, severity, stream),
+                Extended::MotionBlur => motion_blur::apply(image, severity, stream, scratch),
                 Extended::DefocusBlur => defocus_blur::apply(image, severity, scratch),
                 Extended::Jpeg => return jpeg::apply(image, severity),
                 Extended::Brightness => brightness::apply(image, severity),
                 Extended::Contrast => contrast::apply(image, severity),
                 Extended::Exposure => exposure::apply(image, severity),
-                Extended::VerticalLines => {
-                    vertical_lines::apply(image, severity, key.per_step(salt), scratch)
-                }
+                Extended::VerticalLines => vertical_lines::apply(image, severity, stream, scratch),
                 Extended::ScanlineDropout => {
-                    scanline_dropout::apply(image, severity, key.per_step(salt), scratch)
+                    scanline_dropout::apply(image, severity, stream, scratch)
                 }
-                Extended::LensDirt => {
-                    lens_dirt::apply(image, severity, key.per_episode(salt), scratch)
-                }
-                Extended::CrackedLens => {
-                    cracked_lens::apply(image, severity, key.per_episode(salt))
-                }
+                Extended::LensDirt => lens_dirt::apply(image, severity, stream, scratch),
+                Extended::CrackedLens => cracked_lens::apply(image, severity, stream),
                 Extended::FrameFreeze => {
-                    frame_freeze::apply(image, severity, &key, key.per_step(salt), held);
+                    frame_freeze::apply(image, severity, &key, stream, held);
                 }
             },
         }

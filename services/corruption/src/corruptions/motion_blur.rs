@@ -17,7 +17,10 @@
 
 use crate::corruptions::{table, Scratch, Severity};
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// The camera moves differently during every exposure.
+pub const DRAWS: Draws = Draws::PerStep;
 
 /// Blur length as a fraction of min(H, W), per severity (an odd number of samples, at least 3,
 /// so the kernel is centred on the pixel).

@@ -5,7 +5,10 @@
 
 use crate::corruptions::{table, Severity};
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// Bit errors strike each readout independently.
+pub const DRAWS: Draws = Draws::PerStep;
 
 /// Probability that a pixel is hit, per severity.
 pub const SEVERITY: [f64; 5] = [0.01, 0.02, 0.05, 0.1, 0.2];

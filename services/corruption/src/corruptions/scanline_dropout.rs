@@ -6,7 +6,10 @@
 
 use crate::corruptions::{table, Scratch, Severity};
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// Packet loss on the link breaks other lines in every frame.
+pub const DRAWS: Draws = Draws::PerStep;
 
 /// Share of rows hit, per severity (exactly `round(share * H)` rows).
 pub const SEVERITY: [f64; 5] = [0.02, 0.05, 0.1, 0.2, 0.3];

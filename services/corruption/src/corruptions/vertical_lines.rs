@@ -5,7 +5,10 @@
 
 use crate::corruptions::{table, Scratch, Severity};
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// A flaky column readout drops other columns on every readout.
+pub const DRAWS: Draws = Draws::PerStep;
 
 /// Share of columns blacked out, per severity.
 pub const SEVERITY: [f64; 5] = [0.05, 0.1, 0.2, 0.3, 0.5];

@@ -9,11 +9,15 @@
 use crate::corruptions::blob::{self, Blob};
 use crate::corruptions::Scratch;
 use crate::frame::Rgb8;
-use crate::rng::Stream;
+use crate::rng::{Draws, Stream};
+
+/// A drop on the lens stays put while the robot moves.
+pub const DRAWS: Draws = Draws::PerEpisode;
 
 /// Drops per image by default.
 pub const DEFAULT_COUNT: u32 = 8;
-/// Most drops a spec may ask for.
+/// Fewest and most drops a spec may ask for.
+pub const MIN_COUNT: u32 = 1;
 pub const MAX_COUNT: u32 = 64;
 /// A drop's radius is uniform in this range, as a fraction of min(H, W).
 pub const RADIUS: (f64, f64) = (0.04, 0.10);
@@ -61,7 +65,7 @@ pub fn apply(image: &mut Rgb8<'_>, count: u32, mut stream: Stream, scratch: &mut
 pub fn describe() -> String {
     format!(
         "semi-transparent blurred circular drops at random places, fixed per episode; COUNT in \
-         1..={MAX_COUNT}, default {DEFAULT_COUNT}; radius {}-{} of min(H, W), opacity {}-{}, \
+         {MIN_COUNT}..={MAX_COUNT}, default {DEFAULT_COUNT}; radius {}-{} of min(H, W), opacity {}-{}, \
          blur sigma {BLUR_SIGMA_PER_RADIUS} x radius, sheen {TINT_MIX} of white, edge feather \
          {FEATHER} of radius",
         RADIUS.0, RADIUS.1, OPACITY.0, OPACITY.1

@@ -29,7 +29,7 @@ from crt_bridge.sim import make_simulator, resolve_tasks
 
 def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str, noise: list[float],
                  max_steps: int) -> tuple[dict[str, np.ndarray], dict]:
-    from crt_bridge.expert import MetaWorldExpert
+    from crt_bridge.sim.expert import MetaWorldExpert
     from crt_bridge.vla.features import METAWORLD_PROPRIO
 
     expert = MetaWorldExpert()

@@ -26,10 +26,10 @@ import numpy as np
 def load_arrays(folders: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
     metas = [json.loads((folder / "collect.json").read_text()) for folder in folders]
     if len({(m["size"], m["camera"]) for m in metas}) != 1:
-        raise SystemExit("crt-vla-train: the data folders differ in image size or camera")
+        raise ValueError("the data folders differ in image size or camera")
     parts = [np.load(path, allow_pickle=False) for folder in folders for path in sorted(folder.glob("*.npz"))]
     if not parts:
-        raise SystemExit(f"crt-vla-train: no .npz in {folders}; run crt-vla-collect first")
+        raise FileNotFoundError(f"no .npz in {folders}; run crt-vla-collect first")
     arrays = {key: np.concatenate([p[key] for p in parts]) for key in ("image", "state", "action")}
     meta = {**metas[0], "seeds": [m["seed"] for m in metas], "tasks": [t for m in metas for t in m["tasks"]]}
     return arrays, meta
@@ -56,7 +56,11 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
-    arrays, meta = load_arrays(args.data)
+    try:
+        arrays, meta = load_arrays(args.data)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"crt-vla-train: {err}", file=sys.stderr)
+        return 2
     size, camera = int(meta["size"]), meta["camera"]
     images = torch.from_numpy(arrays["image"]).permute(0, 3, 1, 2).contiguous()  # uint8 [N,3,H,W]
     states = torch.from_numpy(arrays["state"])

@@ -6,8 +6,8 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use crt_corruption::Spec;
 
-/// Apply a corruption spec to PNG images: one file, or a directory of frames (one episode,
-/// in file-name order) with a manifest of clean/corrupted pairs.
+/// Apply a corruption spec to PNG images: one file; a directory of frames (one episode, in
+/// file-name order); or, with --pairs, a clean set into a paired training set.
 #[derive(Debug, Parser)]
 #[command(name = "crt-corrupt", version)]
 pub struct Args {
@@ -36,6 +36,12 @@ pub struct Args {
     #[arg(long, default_value_t = 1, value_name = "K")]
     pub variants: u32,
 
+    /// Pairs mode: IN is a clean set (index.jsonl and its images), OUT the paired training set
+    /// to create (clean/, corrupted/, pairs.jsonl, meta.json). Each image is corrupted as its
+    /// own frame: its episode, step and camera come from the index.
+    #[arg(long, conflicts_with_all = ["episode", "step", "camera", "variants"])]
+    pub pairs: bool,
+
     /// Print every corruption with its parameters and defaults.
     #[arg(long)]
     pub list: bool,
@@ -44,11 +50,12 @@ pub struct Args {
     #[arg(long)]
     pub list_specs: bool,
 
-    /// Input PNG, or a directory of PNG frames.
+    /// Input PNG, a directory of PNG frames, or (--pairs) a clean set folder.
     #[arg(value_name = "IN", required_unless_present_any = ["list", "list_specs"])]
     pub input: Option<PathBuf>,
 
-    /// Output PNG, or the directory to write corrupted frames and manifest.jsonl into.
+    /// Output PNG, the directory to write corrupted frames and manifest.jsonl into, or
+    /// (--pairs) the folder of the paired set.
     #[arg(value_name = "OUT", required_unless_present_any = ["list", "list_specs"])]
     pub output: Option<PathBuf>,
 }

@@ -1,15 +1,19 @@
 //! `--list` and `--list-specs`: the catalog, generated from the library's own constants.
 
-use crt_corruption::{Extended, Paper};
+use crt_corruption::{spec, Extended, Paper};
 
 /// Every corruption with its grammar, what it does and its defaults.
 pub fn table() -> String {
-    let mut out = String::from(
-        "Spec grammar: NAME[:PARAM] (the paper's five), NAME@SEVERITY (extended set, 1-5), \
-         none, or a comma list applied left to right.\n\nThe paper's corruptions:\n",
+    let mut out = format!(
+        "Spec grammar: {}\n\nThe paper's corruptions:\n",
+        spec::GRAMMAR
     );
     for paper in Paper::ALL {
-        out.push_str(&format!("  {:<28} {}\n", paper.usage(), paper.describe()));
+        out.push_str(&format!(
+            "  {:<28} {}\n",
+            spec::usage(&paper),
+            paper.describe()
+        ));
     }
     out.push_str("\nExtended set (NAME@1 .. NAME@5):\n");
     for extended in Extended::ALL {

@@ -1,4 +1,7 @@
-//! Directory mode: a sequence of frames in, corrupted copies and a pair manifest out.
+//! Directory mode: a sequence of frames in, corrupted copies and a manifest of them out.
+//!
+//! For looking at a sequence (a frame's step is its file's rank, not its real step). Paired
+//! training sets are written by pairs mode only ([`crate::pairs`]).
 //!
 //! The PNG files of IN_DIR (not its subdirectories), sorted by name, are one episode: frame i is
 //! step `--step + i`, so per-episode artifacts (drops, dirt) stay put across the sequence and

@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass, field
 
 from crt_bridge.bus import LatestSubscriber, Received
-from crt_bridge.wire import Frame
+from crt_bridge.bus.wire import Frame
 
 FALLBACK = "fallback"
 HOLD = "hold"

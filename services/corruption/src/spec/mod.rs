@@ -12,43 +12,31 @@
 //! A parsed [`Spec`] prints in canonical form, every parameter spelled out
 //! (`water-drops` → `water-drops:8`), so the spec recorded in a frame still names the same
 //! corruption if a default changes later.
+//!
+//! This module owns the text: splitting items, parsing and range-checking parameters
+//! ([`params`]), the errors ([`SpecError`]), the usage lines, and printing. The corruptions
+//! ([`crate::corruptions`]) only define the types, their defaults and ranges; they never
+//! depend on the grammar.
 
 use std::fmt;
 use std::str::FromStr;
 
-use crate::corruptions::{Corruption, Extended, Paper, Severity};
+use crate::corruptions::{Corruption, Extended, Paper};
+
+mod error;
+mod params;
+
+pub use error::SpecError;
+pub use params::usage;
+
+/// The grammar in one line, for `--list` and help texts.
+pub const GRAMMAR: &str = "NAME[:PARAM] (the paper's five), NAME@SEVERITY (extended set, 1-5), \
+                           none, or a comma list applied left to right.";
 
 /// An ordered list of corruptions, applied left to right. Empty means "leave images untouched".
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Spec {
     items: Vec<Corruption>,
-}
-
-/// Why a spec string was refused; the message lists what would have been accepted.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum SpecError {
-    #[error(
-        "unknown corruption {name:?}; valid: none, {}, or {} (see crt-corrupt --list)",
-        paper_usage(),
-        extended_usage()
-    )]
-    UnknownName { name: String },
-    #[error("{name} takes a severity, not a parameter: write {name}@1 .. {name}@5")]
-    WantsSeverity { name: String },
-    #[error("{name} takes a parameter, not a severity: write {usage}")]
-    WantsParameter { name: String, usage: String },
-    #[error("{name}: severity {value:?} is not one of 1, 2, 3, 4, 5")]
-    BadSeverity { name: String, value: String },
-    #[error("{name}: parameter {value:?} is not valid; {expected}")]
-    BadParameter {
-        name: String,
-        value: String,
-        expected: String,
-    },
-    #[error("empty item in {spec:?}: remove the stray comma")]
-    EmptyItem { spec: String },
-    #[error("\"none\" cannot be combined with other corruptions")]
-    NoneInList,
 }
 
 impl Spec {
@@ -108,10 +96,10 @@ fn parse_item(item: &str) -> Result<Corruption, SpecError> {
         if severity.is_some() {
             return Err(SpecError::WantsParameter {
                 name: name.into(),
-                usage: paper.usage(),
+                usage: usage(&paper),
             });
         }
-        return paper.with_param(param).map(Corruption::Paper);
+        return params::with_param(paper, param).map(Corruption::Paper);
     }
     if let Some(extended) = Extended::from_name(name) {
         if param.is_some() {
@@ -120,26 +108,9 @@ fn parse_item(item: &str) -> Result<Corruption, SpecError> {
         let Some(severity) = severity else {
             return Err(SpecError::WantsSeverity { name: name.into() });
         };
-        let level = Severity::parse(severity).ok_or_else(|| SpecError::BadSeverity {
-            name: name.into(),
-            value: severity.into(),
-        })?;
-        return Ok(Corruption::Extended(extended, level));
+        return params::severity(name, severity).map(|level| Corruption::Extended(extended, level));
     }
     Err(SpecError::UnknownName { name: name.into() })
-}
-
-fn paper_usage() -> String {
-    Paper::ALL
-        .iter()
-        .map(|paper| paper.usage())
-        .collect::<Vec<_>>()
-        .join(", ")
-}
-
-fn extended_usage() -> String {
-    let names: Vec<&str> = Extended::ALL.iter().map(|e| e.name()).collect();
-    format!("{{{}}}@1..5", names.join(", "))
 }
 
 impl fmt::Display for Spec {
@@ -154,6 +125,23 @@ impl fmt::Display for Spec {
             write!(f, "{item}")?;
         }
         Ok(())
+    }
+}
+
+/// One item in canonical form: `NAME:PARAM` with the parameter spelled out, or `NAME@LEVEL`.
+impl fmt::Display for Corruption {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Paper(paper) => match paper {
+                Paper::CenteredSquare { side } => write!(f, "{}:{side}", paper.name()),
+                Paper::GaussianNoise { std } => write!(f, "{}:{std}", paper.name()),
+                Paper::HorizontalLines { fraction } => write!(f, "{}:{fraction}", paper.name()),
+                Paper::WaterDrops { count } => write!(f, "{}:{count}", paper.name()),
+            },
+            Self::Extended(extended, severity) => {
+                write!(f, "{}@{}", extended.name(), severity.level())
+            }
+        }
     }
 }
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from google.protobuf.message import DecodeError
 
-from crt_bridge.wire import ENCODING_RGB8, Action, Frame
+from crt_bridge.bus.wire import ENCODING_RGB8, Action, Frame
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
-"""Pytest fixtures the project's test folders share (``sim-bridge/tests``, ``tests``).
+"""Pytest fixtures every test folder shares (``sim-bridge/tests``, ``tests``, ``models/tests``).
 
-Each folder's ``conftest.py`` imports the ones it uses; fixtures imported into a conftest are
-registered like fixtures defined there.
+At the repository root, so pytest loads it for every test below it (``make test`` runs pytest from
+here); each folder's own ``conftest.py`` adds what only that folder needs. Test code stays out of
+the packages.
 """
 
 from __future__ import annotations

@@ -17,8 +17,7 @@ import sys
 
 import numpy as np
 
-from crt_bridge import keys
-from crt_bridge.bus import HopPublisher, LatestSubscriber, action_for, add_bus_arguments, open_session_from_args
+from crt_bridge.bus import HopPublisher, LatestSubscriber, action_for, add_bus_arguments, keys, open_session_from_args
 from crt_bridge.logs import setup_logging
 
 log = logging.getLogger(__name__)

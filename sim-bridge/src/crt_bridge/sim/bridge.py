@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns
-from crt_bridge.frames import build_frame
+from crt_bridge.bus.frames import build_frame
 from crt_bridge.sim import Observation, Simulator
 
 log = logging.getLogger(__name__)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from crt_bridge.wire import ENCODING_RGB8, Frame, Image
+from crt_bridge.bus.wire import ENCODING_RGB8, Frame, Image
 
 
 def image_message(camera: str, pixels: np.ndarray) -> Image:

@@ -1,40 +1,25 @@
-"""``crt-latency``: per-hop latency of the pipeline, from the hop stamps the messages carry.
-
-    crt-latency --key robot/action --duration 60 --out runs/latency
+"""Per-hop latency from the hop stamps a message carries.
 
 Every node appends ``Hop(node, recv, send)`` to what it forwards (an Action carries its frame's
 hops too), so one subscription on the most downstream key sees the whole path. For each message:
 
-- ``<node>``: time inside a node, ``send - recv`` of its hop (for the crt-node: inference and
-  conversion; for the source: capture to publish);
+- ``<node>``: time inside a node, ``send - recv`` of its hop;
 - ``<a> -> <b>``: transfer between consecutive nodes, ``b.recv - a.send``;
-- ``<last> -> crt-latency``: the final transfer, to this tool's own receive time (named after the
-  receiver: ``-> sim-bridge`` where crt-eval's bridge times the actions it gets back);
-- ``loop``: from the first node's send (the observation leaving the simulator) to this tool's
-  receive (the action arriving back).
+- ``<last> -> <receiver>``: the final transfer, to the receiver's own receive time;
+- ``loop``: first send to final receive.
 
-Reports p50/p90/p99/max per segment as a Markdown table, JSON and CSV, and a histogram PNG.
 Stamps from different processes share the system clock; on one host that is exact enough for
 milliseconds, across hosts it needs synchronised clocks (PTP/chrony).
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
-import sys
-import time
 from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
-
-from crt_bridge import keys
-from crt_bridge.bus import LatestSubscriber, add_bus_arguments, open_session_from_args
-from crt_bridge.validate import decode_action, decode_frame
-
-TOOL = "crt-latency"
 
 
 class HopLatencies:
@@ -42,7 +27,7 @@ class HopLatencies:
     ``receiver`` names the node whose receive time closes each message's path (this tool, or the
     simulator bridge when it times the actions it gets back)."""
 
-    def __init__(self, max_samples: int = 100_000, receiver: str = TOOL):
+    def __init__(self, max_samples: int = 100_000, receiver: str = "crt-latency"):
         self.max_samples = max_samples
         self.receiver = receiver
         self.samples: OrderedDict[str, list[float]] = OrderedDict()
@@ -69,6 +54,13 @@ class HopLatencies:
             previous = hop
         self._add(f"{previous.node} -> {self.receiver}", recv_unix_ns - previous.send_unix_ns)
         self._add("loop", recv_unix_ns - hops[0].send_unix_ns)
+
+    def absorb(self, other: HopLatencies) -> None:
+        """Adds every sample and message of ``other`` (e.g. one condition's into a run's total)."""
+        for segment, values in other.samples.items():
+            for value in values:
+                self._add(segment, int(value * 1e6))
+        self.messages += other.messages
 
     def summary(self) -> list[dict]:
         rows = []
@@ -128,37 +120,3 @@ def histogram(latencies: HopLatencies, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=TOOL, description=__doc__.split("\n\n")[0])
-    parser.add_argument("--key", default=keys.ACTION, help="the most downstream key of the run")
-    parser.add_argument("--duration", type=float, default=30.0, help="seconds to listen")
-    parser.add_argument("--count", type=int, help="stop after this many messages")
-    parser.add_argument("--out", type=Path, default=Path("runs/latency"))
-    add_bus_arguments(parser)
-    args = parser.parse_args(argv)
-
-    decode = decode_action if args.key == keys.ACTION else decode_frame
-    latencies = HopLatencies()
-    session = open_session_from_args(args)
-    try:
-        subscriber = LatestSubscriber(session, args.key, decode)
-        deadline = time.monotonic() + args.duration
-        while time.monotonic() < deadline and (args.count is None or latencies.messages < args.count):
-            received = subscriber.recv(timeout=max(0.0, deadline - time.monotonic()))
-            if received is not None:
-                latencies.add(received.message.hops, received.recv_unix_ns)
-    finally:
-        session.close()
-    rows = write_report(latencies, args.out)
-    print(markdown(rows))
-    print(
-        f"{TOOL}: {latencies.messages} messages, dropped {subscriber.stats.dropped} while busy, report in {args.out}",
-        file=sys.stderr,
-    )
-    return 0 if latencies.messages else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -16,11 +16,10 @@ import argparse
 import logging
 import sys
 
-from crt_bridge import keys
-from crt_bridge.bridge import NODE, Bridge, BridgeConfig
-from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, open_session_from_args
+from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, keys, open_session_from_args
 from crt_bridge.logs import setup_logging
 from crt_bridge.sim import BENCHMARKS, default_size, make_simulator, resolve_tasks
+from crt_bridge.sim.bridge import NODE, Bridge, BridgeConfig
 
 log = logging.getLogger("crt-sim")
 

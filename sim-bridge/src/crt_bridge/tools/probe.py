@@ -17,9 +17,8 @@ import time
 
 import numpy as np
 
-from crt_bridge import keys
-from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, now_unix_ns, open_session_from_args
-from crt_bridge.wire import ENCODING_RGB8, Frame
+from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, keys, now_unix_ns, open_session_from_args
+from crt_bridge.bus.wire import ENCODING_RGB8, Frame
 
 
 def synthetic_frame(step: int, width: int, height: int, cameras: list[str], episode: int = 0, seed: int = 0) -> Frame:

@@ -1,0 +1,169 @@
+"""Recording clean sets from the simulators.
+
+Meta-World: the scripted expert of ``metaworld.policies`` drives each episode; only successful
+episodes are kept (failed ones are tried again with the next episode id, up to ``max_attempts``).
+LIBERO-10: there is no scripted expert offline, so episodes start from the suite's init states and
+a seeded scripted motion (piecewise-constant end-effector velocities pulled back towards the start
+pose, with gripper opening and closing) moves the arm through the workspace; they are clean views of
+the real scenes, not task demonstrations.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from crt_bridge.data.clean_set import CleanSetWriter, Episode
+from crt_bridge.sim import episode_rng
+
+log = logging.getLogger("crt-dataset")
+
+
+def expert_episode(sim, expert, episode: int, max_steps: int) -> Episode:
+    """One Meta-World episode under the scripted expert, every observation's images kept."""
+    obs = sim.reset(episode)
+    images = [obs.images]
+    success = False
+    for _ in range(max_steps):
+        obs = sim.step(expert.action(sim.task, obs.state))
+        images.append(obs.images)
+        if obs.success:
+            success = True
+            break
+        if obs.truncated:
+            break
+    return Episode(sim.task, sim.instruction, episode, images, success, {"variation": sim.variation})
+
+
+def record_metaworld(
+    out: Path,
+    tasks: list[str],
+    *,
+    episodes: int,
+    seed: int,
+    width: int,
+    height: int,
+    cameras: list[str] | None,
+    every: int = 1,
+    max_steps: int | None = None,
+    max_attempts: int = 5,
+) -> CleanSetWriter:
+    from crt_bridge.sim.expert import MetaWorldExpert
+    from crt_bridge.sim.metaworld import MetaWorldSim
+
+    expert = MetaWorldExpert()
+    meta = {
+        "benchmark": "metaworld",
+        "source": "metaworld.policies scripted expert, successful episodes only",
+        "tasks": tasks,
+        "width": width,
+        "height": height,
+        "cameras": cameras or ["corner2"],
+        "seed": seed,
+        "every": every,
+    }
+    writer = CleanSetWriter(out, meta)
+    episode_id = 0
+    try:
+        for task in tasks:
+            sim = MetaWorldSim(task.removeprefix("metaworld/"), seed=seed, width=width, height=height, cameras=cameras)
+            try:
+                kept = 0
+                attempts = 0
+                while kept < episodes:
+                    if attempts >= episodes * max_attempts:
+                        raise RuntimeError(
+                            f"{task}: the expert succeeded in only {kept} of {attempts} episodes; "
+                            f"raise --max-steps or --max-attempts"
+                        )
+                    episode = expert_episode(sim, expert, episode_id, max_steps or sim.max_steps)
+                    attempts += 1
+                    episode_id += 1
+                    if episode.success:
+                        writer.keep(episode, seed, every)
+                        kept += 1
+                    else:
+                        log.info("%s episode %d: expert failed, dropped", task, episode.episode)
+            finally:
+                sim.close()
+            log.info("%s: kept %d episodes of %d", task, kept, attempts)
+    finally:
+        writer.close()
+    return writer
+
+
+class WorkspaceSweep:
+    """Seeded scripted arm motion for LIBERO (7-D OSC deltas): piecewise-constant velocities,
+    pulled back towards the start pose so the arm roams the workspace and stays in it."""
+
+    def __init__(self, seed: int, episode: int, segment_steps: tuple[int, int] = (8, 20), pull: float = 4.0):
+        self._rng = episode_rng(seed, episode)
+        self._segment = segment_steps
+        self._pull = pull
+        self._left = 0
+        self._velocity = np.zeros(6)
+        self._gripper = -1.0
+        self._start: np.ndarray | None = None
+
+    def action(self, state: np.ndarray) -> np.ndarray:
+        position = np.asarray(state[:3], dtype=np.float64)
+        if self._start is None:
+            self._start = position.copy()
+        if self._left == 0:
+            self._left = int(self._rng.integers(self._segment[0], self._segment[1] + 1))
+            self._velocity = np.concatenate([self._rng.uniform(-0.8, 0.8, 3), self._rng.uniform(-0.15, 0.15, 3)])
+            self._gripper = float(self._rng.choice([-1.0, 1.0]))
+        self._left -= 1
+        translation = self._velocity[:3] - self._pull * (position - self._start)
+        action = np.concatenate([np.clip(translation, -1, 1), self._velocity[3:], [self._gripper]])
+        return action.astype(np.float32)
+
+
+def record_libero(
+    out: Path,
+    indices: list[int],
+    *,
+    episodes: int,
+    seed: int,
+    width: int,
+    height: int,
+    cameras: list[str] | None,
+    steps: int,
+    every: int = 1,
+) -> CleanSetWriter:
+    from crt_bridge.sim.libero import CAMERAS, LiberoSim
+
+    meta = {
+        "benchmark": "libero_10",
+        "source": "suite init states + seeded scripted workspace sweep (not task demonstrations)",
+        "tasks": [f"libero_10/{index}" for index in indices],
+        "width": width,
+        "height": height,
+        "cameras": cameras or list(CAMERAS),
+        "seed": seed,
+        "every": every,
+        "steps": steps,
+    }
+    writer = CleanSetWriter(out, meta)
+    episode_id = 0
+    try:
+        for index in indices:
+            sim = LiberoSim(str(index), seed=seed, width=width, height=height, cameras=cameras)
+            try:
+                for _ in range(episodes):
+                    obs = sim.reset(episode_id)
+                    motion = WorkspaceSweep(seed, episode_id)
+                    images = [obs.images]
+                    for _ in range(steps):
+                        obs = sim.step(motion.action(obs.state))
+                        images.append(obs.images)
+                    info = {"init_state": sim.init_state_index}
+                    writer.keep(Episode(sim.task, sim.instruction, episode_id, images, obs.success, info), seed, every)
+                    episode_id += 1
+            finally:
+                sim.close()
+    finally:
+        writer.close()
+    return writer

@@ -1,0 +1,125 @@
+"""Loading a LeRobot policy with its own processors, and acting with it on one wire frame.
+
+Loading (:func:`load_policy`): a local directory saved by LeRobot (``config.json``,
+``model.safetensors``, ``policy_preprocessor.json``, ``policy_postprocessor.json``) or a hub id
+(SmolVLA ``lerobot/smolvla_base``, pi0.5 ``lerobot/pi05_base`` or their fine-tunes), which
+``huggingface_hub`` resolves from its cache when ``HF_HUB_OFFLINE=1`` (set by default here) and
+downloads otherwise. The policy classes come from LeRobot's own factory
+(``get_policy_class(config.type)``); ``crt_pixel`` (ours) registers itself on import. SmolVLA and
+pi0.5 additionally need ``pip install 'lerobot[smolvla]'`` / ``'lerobot[pi]'`` (transformers) and
+their weights, neither of which exists on this offline machine.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from crt_bridge.bus.frames import frame_images
+from crt_bridge.vla.features import STATE_KEY, FeatureMap
+
+CHECKPOINT_FILES = ("config.json", "model.safetensors")
+
+
+class PolicyLoadError(RuntimeError):
+    """The checkpoint cannot be loaded; the message says what to do."""
+
+
+def resolve_checkpoint(path_or_id: str) -> str:
+    """A local checkpoint directory, or a hub id resolved (from the cache when offline) to one."""
+    path = Path(path_or_id).expanduser()
+    looks_local = path.exists() or path_or_id.startswith((".", "/", "~")) or path_or_id.count("/") != 1
+    if looks_local:
+        if not path.is_dir():
+            raise PolicyLoadError(f"no checkpoint directory at {path_or_id!r} (a LeRobot policy folder or a hub id "
+                                  "such as lerobot/smolvla_base)")
+        missing = [name for name in CHECKPOINT_FILES if not (path / name).is_file()]
+        if missing:
+            raise PolicyLoadError(f"{path} is not a LeRobot checkpoint: {', '.join(missing)} missing "
+                                  "(save it with policy.save_pretrained and its processors' save_pretrained)")
+        return str(path)
+    try:
+        from huggingface_hub import snapshot_download
+    except ImportError as err:  # pragma: no cover - comes with lerobot
+        raise PolicyLoadError("huggingface_hub is not installed: pip install 'crt-bridge[vla]'") from err
+    offline = os.environ.get("HF_HUB_OFFLINE", "0") not in ("0", "", "false", "False")
+    try:
+        return snapshot_download(path_or_id, local_files_only=offline)
+    except Exception as err:  # noqa: BLE001 - huggingface_hub raises several kinds
+        hint = ("HF_HUB_OFFLINE=1 and it is not in the local hub cache: download it where there is a hub "
+                f"(huggingface-cli download {path_or_id}) or pass a local directory") if offline else str(err)
+        raise PolicyLoadError(f"cannot resolve hub id {path_or_id!r}: {hint}") from err
+
+
+@dataclass
+class LoadedPolicy:
+    policy: object
+    preprocessor: object
+    postprocessor: object
+    feature_map: FeatureMap
+    type: str
+    path: str
+
+
+def load_policy(path_or_id: str, *, device: str = "cpu", camera_map: dict[str, str] | None = None) -> LoadedPolicy:
+    """Loads a LeRobot policy and its own processors from a checkpoint directory or hub id."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    path = resolve_checkpoint(path_or_id)
+    try:
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.configs.types import FeatureType
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+        import crt_bridge.vla.pixel_policy  # noqa: F401 - registers "crt_pixel"
+    except ImportError as err:
+        raise PolicyLoadError(f"LeRobot is not installed ({err}): run scripts/setup.sh (it installs sim-bridge[vla])") \
+            from err
+    config = PreTrainedConfig.from_pretrained(path)
+    config.device = device
+    if config.type == "crt_pixel":
+        from crt_bridge.vla.pixel_policy import CrtPixelPolicy as policy_class
+    else:
+        try:
+            policy_class = get_policy_class(config.type)
+        except (ImportError, ValueError) as err:
+            raise PolicyLoadError(f"policy type {config.type!r} cannot be built here: {err}") from err
+    policy = policy_class.from_pretrained(path, config=config)
+    policy.eval()
+    preprocessor, postprocessor = make_pre_post_processors(
+        config, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}}
+    )
+    images = {key: tuple(ft.shape) for key, ft in config.input_features.items() if ft.type is FeatureType.VISUAL}
+    state = config.input_features.get(STATE_KEY)
+    feature_map = FeatureMap(images, state.shape[0] if state is not None else None, camera_map)
+    return LoadedPolicy(policy, preprocessor, postprocessor, feature_map, config.type, path)
+
+
+@dataclass
+class Actor:
+    """One frame in, one action vector out, through the policy's own processors."""
+
+    loaded: LoadedPolicy
+    episode_key: tuple | None = None
+    resets: int = 0
+
+    def act(self, frame) -> np.ndarray:
+        import torch
+
+        key = (frame.task, frame.episode)
+        if frame.step == 0 or key != self.episode_key:
+            self.loaded.policy.reset()
+            for pipeline in (self.loaded.preprocessor, self.loaded.postprocessor):
+                pipeline.reset()
+            self.episode_key = key
+            self.resets += 1
+        observation = self.loaded.feature_map.observation(frame.task, frame_images(frame), list(frame.state),
+                                                          frame.instruction)
+        observation = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in observation.items()}
+        with torch.inference_mode():
+            batch = self.loaded.preprocessor(observation)
+            action = self.loaded.policy.select_action(batch)
+            action = self.loaded.postprocessor(action)
+        return np.asarray(action, dtype=np.float32).reshape(-1)
