@@ -139,7 +139,7 @@ def test_few_steps_lower_the_loss_and_checkpoint_resumes(tiny_pairs, tmp_path):
     assert last < 0.9 * first, (first, last)
     metrics = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert len(metrics) == 4
-    assert set(metrics[-1]["val"]) == {"centered-square", "horizontal-lines:0.5", "mean"}
+    assert set(metrics[-1]["val"]) == {"centered-square:0.3", "horizontal-lines:0.5", "mean"}
     assert metrics[-1]["val"]["horizontal-lines:0.5"]["psnr"] > metrics[-1]["val"]["horizontal-lines:0.5"]["psnr_in"]
     # Checkpoints are safetensors with the config and state as metadata; resume continues the count.
     meta = read_metadata(run / "last.safetensors")

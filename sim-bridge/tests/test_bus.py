@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -26,34 +25,15 @@ from crt_bridge.bus.wire import ENCODING_RGB8, Frame
 from crt_bridge.tools.probe import synthetic_frame
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
-KEYS = [
-    "mode",
-    "listen/endpoints",
-    "listen/exit_on_failure",
-    "connect/endpoints",
-    "connect/retry",
-    "scouting/multicast/enabled",
-    "scouting/gossip/enabled",
-    "transport/link/rx/max_message_size",
-]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.mark.parametrize("role", [RENDEZVOUS, JOINER])
 def test_loopback_defaults_match_the_deploy_files(role):
     shipped = zenoh.Config.from_file(str(DEPLOY / f"loopback-{role}.json5"))
     built = loopback_config(role=role)
-    for key in KEYS:
-        assert json.loads(built.get_json(key)) == json.loads(shipped.get_json(key)), key
+    # The whole config, every default Zenoh fills in included: nothing can differ unnoticed.
+    assert json.loads(str(built)) == json.loads(str(shipped))
 
 
-def test_racing_sessions_still_meet():
-    port = free_port()
+def test_racing_sessions_still_meet(port):
     with ThreadPoolExecutor(2) as pool:
         first, second = pool.map(lambda _: open_session(port=port), range(2))
     try:
@@ -126,8 +106,7 @@ def test_payload_limit_is_checked_before_parsing():
 
 
 @pytest.fixture
-def pair():
-    port = free_port()
+def pair(port):
     subscriber_session = open_session(port=port)
     publisher_session = open_session(port=port)
     subscriber = LatestSubscriber.frames(subscriber_session, "test/py")
@@ -178,3 +157,17 @@ def test_a_burst_keeps_only_the_newest_and_counts_the_rest(pair):
         time.sleep(0.01)
     assert subscriber.recv(timeout=1).message.step == 19
     assert subscriber.stats.dropped == 19
+
+
+def test_the_key_space_is_the_rust_one():
+    """keys.py mirrors services/bus/src/keys.rs: the same names, the same key expressions."""
+    import re
+
+    from crt_bridge.bus import keys
+
+    rust = (Path(__file__).resolve().parents[2] / "services" / "bus" / "src" / "keys.rs").read_text()
+    declared = dict(re.findall(r'pub const (\w+): &str = "([^"]+)";', rust))
+    assert declared, "no keys found in keys.rs"
+    python = {name: value for name, value in vars(keys).items() if name.isupper()}
+    assert python == declared
+    assert keys.health("crt-node") == "robot/health/crt-node" and 'format!("robot/health/{node}")' in rust

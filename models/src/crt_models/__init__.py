@@ -2,7 +2,7 @@
 
 import os
 
-# OpenMP spin-waiting made ViT training 6-10x slower on this shared 2-core host (docs/DESIGN.md).
+# OpenMP spin-waiting made ViT training 6-10x slower on this shared 2-core host (docs/ARCHITECTURE.md).
 # It has to be set before torch (libgomp) starts, hence here.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 

@@ -208,6 +208,13 @@ pub enum ReadError {
     Refused { key: String, reason: String },
     #[error("{key}'s reply is not a crt.v1.NodeHealth: {rejection}")]
     Invalid { key: String, rejection: Rejection },
+    #[error("awaited {awaited} from {node} for {patience:?}; last health: {last:?}")]
+    NotYet {
+        node: String,
+        awaited: String,
+        patience: Duration,
+        last: Box<NodeHealth>,
+    },
 }
 
 /// Decodes one reply to a health query (size-capped at [`MAX_HEALTH_BYTES`] before parsing).
@@ -238,13 +245,51 @@ pub async fn read(
     parse(&Reply { key, answer })
 }
 
+/// Asks for the node's health until `settled` holds for a report, and returns that report; a
+/// [`ReadError::NotYet`] after `patience` names what was awaited and carries the last report.
+/// For whoever waits on a node's progress (a test, an orchestrator), instead of sleeping.
+pub async fn read_until(
+    session: &zenoh::Session,
+    node: &str,
+    patience: Duration,
+    awaited: &str,
+    settled: impl Fn(&NodeHealth) -> bool,
+) -> Result<NodeHealth, ReadError> {
+    let deadline = tokio::time::Instant::now() + patience;
+    loop {
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        let health = read(session, node, left.max(Duration::from_millis(100))).await?;
+        if settled(&health) {
+            return Ok(health);
+        }
+        if tokio::time::Instant::now() >= deadline {
+            return Err(ReadError::NotYet {
+                node: node.to_owned(),
+                awaited: awaited.to_owned(),
+                patience,
+                last: Box::new(health),
+            });
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// A report's message counters (all zero in a report that has none).
+pub fn messages(health: &NodeHealth) -> MessageCounters {
+    health.messages.clone().unwrap_or_default()
+}
+
+/// One of a report's settings, `None` when it has no such setting.
+pub fn setting<'a>(health: &'a NodeHealth, name: &str) -> Option<&'a str> {
+    health.settings.get(name).map(String::as_str)
+}
+
 #[cfg(test)]
 mod tests {
     use std::collections::BTreeMap;
 
     use super::*;
     use crate::wire::now_unix_ns;
-    use crate::BusArgs;
 
     const PATIENCE: Duration = Duration::from_secs(20);
 
@@ -308,10 +353,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_served_report_comes_back_stamped_with_the_node_s_identity() {
-        crate::logging::init();
-        let bus = BusArgs::loopback(crate::config::free_loopback_port().unwrap());
-        let asker = bus.open().await.unwrap();
-        let node = bus.open().await.unwrap();
+        let (asker, node) = crate::test_sessions::two().await;
         let started = now_unix_ns();
         let served = Arc::new(AtomicU64::new(0));
         let count = served.clone();
@@ -355,10 +397,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_node_can_answer_from_its_own_loop() {
-        crate::logging::init();
-        let bus = BusArgs::loopback(crate::config::free_loopback_port().unwrap());
-        let asker = bus.open().await.unwrap();
-        let node = bus.open().await.unwrap();
+        let (asker, node) = crate::test_sessions::two().await;
         let health = HealthQueryable::declare(&node, "looping", "test-program", 7)
             .await
             .unwrap();

@@ -31,3 +31,26 @@ pub use config::{BusArgs, LoopbackRole};
 pub use publisher::HopPublisher;
 pub use subscriber::{LatestSubscriber, Received, SubscriberStats};
 pub use validate::{Limits, Rejection, WireMessage};
+
+/// Loopback sessions for this crate's own tests, each on a fresh port (an isolated bus).
+#[cfg(test)]
+mod test_sessions {
+    pub async fn one() -> zenoh::Session {
+        crate::logging::init();
+        let port = crate::config::free_loopback_port().expect("a free loopback port");
+        crate::BusArgs::loopback(port)
+            .open()
+            .await
+            .expect("a loopback session")
+    }
+
+    /// Two sessions on one bus: the first takes the rendezvous, the second joins it.
+    pub async fn two() -> (zenoh::Session, zenoh::Session) {
+        crate::logging::init();
+        let bus =
+            crate::BusArgs::loopback(crate::config::free_loopback_port().expect("a free port"));
+        let first = bus.open().await.expect("a loopback session");
+        let second = bus.open().await.expect("a second loopback session");
+        (first, second)
+    }
+}

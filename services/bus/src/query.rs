@@ -140,14 +140,10 @@ fn decode_reply(reply: &zenoh::query::Reply, asked: &str) -> Reply {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::BusArgs;
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_queryable_declared_after_the_first_try_is_still_answered() {
-        crate::logging::init();
-        let bus = BusArgs::loopback(crate::config::free_loopback_port().unwrap());
-        let asker = bus.open().await.unwrap();
-        let answerer = bus.open().await.unwrap();
+        let (asker, answerer) = crate::test_sessions::two().await;
         // The queryable appears only after the asker has already been turned away a few times.
         let late = tokio::spawn(async move {
             tokio::time::sleep(Duration::from_millis(300)).await;
@@ -166,10 +162,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn ask_all_returns_every_queryable_s_reply_with_its_key() {
-        crate::logging::init();
-        let bus = BusArgs::loopback(crate::config::free_loopback_port().unwrap());
-        let asker = bus.open().await.unwrap();
-        let answerer = bus.open().await.unwrap();
+        let (asker, answerer) = crate::test_sessions::two().await;
         let mut queryables = Vec::new();
         for name in ["a", "b"] {
             let key = format!("test/all/{name}");
@@ -213,11 +206,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn nobody_answering_is_an_error_that_says_how_long_it_asked() {
-        crate::logging::init();
-        let session = BusArgs::loopback(crate::config::free_loopback_port().unwrap())
-            .open()
-            .await
-            .unwrap();
+        let session = crate::test_sessions::one().await;
         let error = ask(&session, "test/nobody", None, Duration::from_millis(400))
             .await
             .unwrap_err();
@@ -233,10 +222,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn an_error_reply_comes_back_as_its_text() {
-        crate::logging::init();
-        let bus = BusArgs::loopback(crate::config::free_loopback_port().unwrap());
-        let asker = bus.open().await.unwrap();
-        let answerer = bus.open().await.unwrap();
+        let (asker, answerer) = crate::test_sessions::two().await;
         let queryable = answerer.declare_queryable("test/refuse").await.unwrap();
         let serve = tokio::spawn(async move {
             let query = queryable.recv_async().await.unwrap();

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use corrupt_node::{Active, Node, NodeStats, NODE_NAME};
-use crt_bus::health::{Component, MessageCounters, NodeHealth};
+use crt_bus::health::{self, Component, MessageCounters, NodeHealth};
 use crt_bus::wire::pb::CorruptionConfig;
 use crt_bus::wire::{Encoding, Frame, Image};
 use crt_bus::{keys, BusArgs, HopPublisher, LatestSubscriber, Limits, SubscriberStats};
@@ -145,30 +145,22 @@ impl Harness {
 
     /// The node's health report, asked until its queryable is reachable.
     async fn health(&self) -> NodeHealth {
-        crt_bus::health::read(&self.test_session, NODE_NAME, TIMEOUT)
+        health::read(&self.test_session, NODE_NAME, TIMEOUT)
             .await
             .unwrap_or_else(|err| panic!("corrupt-node's health queryable: {err}"))
     }
 
-    /// Asks for health until `settled` holds for its counters; fails after TIMEOUT with what
-    /// was awaited and the last report seen.
+    /// Asks for health until `settled` holds for its counters (see `health::read_until`).
     async fn health_until(
         &self,
         awaited: &str,
         settled: impl Fn(&MessageCounters) -> bool,
     ) -> NodeHealth {
-        let deadline = tokio::time::Instant::now() + TIMEOUT;
-        loop {
-            let health = self.health().await;
-            if settled(&counters(&health)) {
-                return health;
-            }
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "awaited {awaited} for {TIMEOUT:?}; last health: {health:?}"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        health::read_until(&self.test_session, NODE_NAME, TIMEOUT, awaited, |report| {
+            settled(&health::messages(report))
+        })
+        .await
+        .unwrap_or_else(|err| panic!("{err}"))
     }
 
     async fn stop(mut self) {
@@ -176,17 +168,6 @@ impl Harness {
         let result = tokio::time::timeout(TIMEOUT, self.node).await;
         result.expect("node did not stop").unwrap().unwrap();
     }
-}
-
-fn counters(health: &NodeHealth) -> MessageCounters {
-    health
-        .messages
-        .clone()
-        .unwrap_or_else(|| panic!("a health report without messages: {health:?}"))
-}
-
-fn setting<'a>(health: &'a NodeHealth, name: &str) -> Option<&'a str> {
-    health.settings.get(name).map(String::as_str)
 }
 
 fn config(spec: &str, seed: u64) -> Option<CorruptionConfig> {
@@ -352,7 +333,7 @@ async fn health_counts_frames_and_refusals_and_names_the_spec_in_force() {
     // One exchange first: after it, both directions are discovered, so every frame below is
     // published exactly once (the exchange itself may have resent, hence the baseline).
     harness.exchange(&frame(1)).await;
-    let base = counters(&harness.health().await);
+    let base = health::messages(&harness.health().await);
     for step in 2..=4 {
         harness.source.publish(&mut frame(step), 0).await.unwrap();
         // One at a time, so none replaces another in the node's latest-only slot.
@@ -381,7 +362,7 @@ async fn health_counts_frames_and_refusals_and_names_the_spec_in_force() {
     assert!(health.started_unix_ns > 0 && health.started_unix_ns <= crt_bus::wire::now_unix_ns());
     assert_eq!(health.inputs, [keys::CAM_RAW]);
     assert_eq!(health.outputs, [keys::CAM_CORRUPTED]);
-    let messages = counters(&health);
+    let messages = health::messages(&health);
     assert_eq!(messages.out, base.out + 3, "{health:?}");
     assert_eq!(
         messages.accepted, messages.out,
@@ -406,9 +387,9 @@ async fn health_counts_frames_and_refusals_and_names_the_spec_in_force() {
             ..Component::default()
         }]
     );
-    assert_eq!(setting(&health, "seed"), Some("3"));
-    assert_eq!(setting(&health, "config_changes"), Some("0"));
-    assert_eq!(setting(&health, "config_refusals"), Some("0"));
+    assert_eq!(health::setting(&health, "seed"), Some("3"));
+    assert_eq!(health::setting(&health, "config_changes"), Some("0"));
+    assert_eq!(health::setting(&health, "config_refusals"), Some("0"));
 
     // Config and health are answered by the same loop, so the report after a config reply
     // already names what that reply put in force.
@@ -416,8 +397,8 @@ async fn health_counts_frames_and_refusals_and_names_the_spec_in_force() {
     harness.query(config("fog@2", 5)).await.unwrap_err();
     let health = harness.health().await;
     assert_eq!(health.components[0].id, "water-drops:8", "{health:?}");
-    assert_eq!(setting(&health, "seed"), Some("5"));
-    assert_eq!(setting(&health, "config_changes"), Some("1"));
-    assert_eq!(setting(&health, "config_refusals"), Some("1"));
+    assert_eq!(health::setting(&health, "seed"), Some("5"));
+    assert_eq!(health::setting(&health, "config_changes"), Some("1"));
+    assert_eq!(health::setting(&health, "config_refusals"), Some("1"));
     harness.stop().await;
 }

@@ -1,33 +1,17 @@
 //! crt-corrupt end to end: real files, the real binary.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
+use std::path::Path;
+
+use common::{assert_success, crt_corrupt, path, scratch_dir};
 use crt_corruption::{Engine, FrameId};
 use image::RgbImage;
-
-fn scratch_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("crt-corrupt-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn frame(seed: u8) -> RgbImage {
     RgbImage::from_fn(40, 30, |x, y| {
         image::Rgb([(x * 5) as u8 + seed, (y * 7) as u8, 100 + seed])
     })
-}
-
-fn crt_corrupt(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_crt-corrupt"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn path(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 #[test]
@@ -47,11 +31,7 @@ fn one_file_matches_the_library_for_the_same_key() {
         path(&input),
         path(&output),
     ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    assert_success(&run);
 
     let mut expected = frame(0);
     Engine::new("gaussian-noise:0.2,water-drops".parse().unwrap(), 9)
@@ -89,11 +69,7 @@ fn directory_mode_writes_variants_and_a_manifest_of_pairs() {
         path(&input),
         path(&output),
     ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    assert_success(&run);
 
     let manifest = std::fs::read_to_string(output.join("manifest.jsonl")).unwrap();
     let pairs: Vec<serde_json::Value> = manifest

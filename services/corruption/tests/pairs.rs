@@ -1,10 +1,13 @@
 //! `crt-corrupt --pairs` end to end: a tiny clean set on disk, the real binary, the paired set
 //! it writes checked against the format (`src/bin/crt-corrupt/pairs.rs`) and the engine.
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
+use common::{assert_success, crt_corrupt, path, scratch_dir};
 use crt_corruption::{Engine, FrameId};
 use image::RgbImage;
 use serde_json::{json, Value};
@@ -72,13 +75,6 @@ fn clean_image(frame: &Frame) -> RgbImage {
     })
 }
 
-fn scratch_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("crt-pairs-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
 /// The index lines of the set, one JSON object each, with keys the reader must ignore.
 fn index_lines() -> Vec<String> {
     index_order()
@@ -114,28 +110,9 @@ fn clean_set(dir: &Path) -> PathBuf {
     set
 }
 
-fn crt_corrupt(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_crt-corrupt"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn path(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
 fn pairs(set: &Path, out: &Path, spec: &str, seed: u64) -> Output {
     let seed = seed.to_string();
     crt_corrupt(&["--pairs", "-c", spec, "--seed", &seed, path(set), path(out)])
-}
-
-fn ok(run: &Output) {
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
 }
 
 fn load(path: &Path) -> RgbImage {
@@ -151,7 +128,7 @@ fn the_manifest_lists_every_image_in_bus_order_with_exactly_the_format_keys() {
     let dir = scratch_dir("manifest");
     let (set, out) = (clean_set(&dir), dir.join("paired"));
     let run = pairs(&set, &out, "water-drops", 3);
-    ok(&run);
+    assert_success(&run);
 
     let expected: Vec<String> = bus_order()
         .iter()
@@ -200,8 +177,8 @@ fn a_second_run_replays_the_same_bytes() {
     let set = clean_set(&dir);
     let (a, b) = (dir.join("a"), dir.join("b"));
     let spec = "water-drops,gaussian-noise:0.2,frame-freeze@3";
-    ok(&pairs(&set, &a, spec, 5));
-    ok(&pairs(&set, &b, spec, 5));
+    assert_success(&pairs(&set, &a, spec, 5));
+    assert_success(&pairs(&set, &b, spec, 5));
     for frame in bus_order() {
         let file = |out: &Path| std::fs::read(out.join("corrupted").join(&frame.path)).unwrap();
         assert!(file(&a) == file(&b), "{} differs between runs", frame.path);
@@ -226,8 +203,8 @@ fn per_episode_defects_stay_put_within_an_episode_and_per_step_noise_does_not() 
     let dir = scratch_dir("draws");
     let set = clean_set(&dir);
     let (lens, noise) = (dir.join("dead-pixels"), dir.join("noise"));
-    ok(&pairs(&set, &lens, "dead-pixels@5", 2));
-    ok(&pairs(&set, &noise, "gaussian-noise:0.2", 2));
+    assert_success(&pairs(&set, &lens, "dead-pixels@5", 2));
+    assert_success(&pairs(&set, &noise, "gaussian-noise:0.2", 2));
 
     let mut masks: HashMap<(u64, &str), Vec<usize>> = HashMap::new();
     for frame in bus_order() {
@@ -278,11 +255,11 @@ fn each_pair_is_what_single_file_mode_makes_for_its_frame() {
     let dir = scratch_dir("single");
     let (set, out) = (clean_set(&dir), dir.join("paired"));
     let spec = "water-drops,gaussian-noise:0.2,dead-pixels@2";
-    ok(&pairs(&set, &out, spec, 9));
+    assert_success(&pairs(&set, &out, spec, 9));
     for frame in bus_order() {
         let single = dir.join("single.png");
         let (episode, step) = (frame.episode.to_string(), frame.step.to_string());
-        ok(&crt_corrupt(&[
+        assert_success(&crt_corrupt(&[
             "-c",
             spec,
             "--seed",
@@ -308,7 +285,7 @@ fn each_pair_is_what_single_file_mode_makes_for_its_frame() {
 fn frame_freeze_sees_the_frames_before_it_in_bus_order() {
     let dir = scratch_dir("freeze");
     let (set, out) = (clean_set(&dir), dir.join("paired"));
-    ok(&pairs(&set, &out, "frame-freeze@5", 1));
+    assert_success(&pairs(&set, &out, "frame-freeze@5", 1));
     // What corrupt-node does with these frames arriving on the bus in order.
     let mut engine = Engine::new("frame-freeze@5".parse().unwrap(), 1);
     let mut frozen = 0;
@@ -493,10 +470,10 @@ fn an_existing_paired_set_is_never_overwritten() {
 fn an_unfinished_run_is_replaced_and_the_clean_set_is_left_alone() {
     let dir = scratch_dir("unfinished");
     let (set, out) = (clean_set(&dir), dir.join("paired"));
-    ok(&pairs(&set, &out, "water-drops", 0));
+    assert_success(&pairs(&set, &out, "water-drops", 0));
     // As if the run had died before its last step: no manifest, its files still there.
     std::fs::remove_file(out.join("pairs.jsonl")).unwrap();
-    ok(&pairs(&set, &out, "centered-square", 0));
+    assert_success(&pairs(&set, &out, "centered-square", 0));
     for frame in bus_order() {
         assert!(
             load(&set.join(&frame.path)) == clean_image(&frame),

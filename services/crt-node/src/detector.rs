@@ -1,6 +1,6 @@
 //! The corruption detector of the `detect` gate: a small ONNX classifier scoring each image.
 //!
-//! The contract (what `crt-export-detector` writes): one input `float32 [N, 3, H, W]` in [0, 1]
+//! The contract (what `crt-detector export` writes): one input `float32 [N, 3, H, W]` in [0, 1]
 //! like the generator's (fixed or dynamic H, W); an output `score` `[N]` or `[N, 1]`: the
 //! probability that the image is corrupted; optionally an output `kind_logits` `[N, K]` with the
 //! class names in metadata `crt.detector.kinds` (comma-separated, K of them), naming the

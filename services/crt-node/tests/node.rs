@@ -6,7 +6,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use crt_bus::health::{MessageCounters, NodeHealth};
+use crt_bus::health::{self, messages, setting, NodeHealth};
 use crt_bus::wire::pb::RestorationStatus;
 use crt_bus::wire::{now_unix_ns, Encoding, Frame, Image};
 use crt_bus::{BusArgs, HopPublisher, LatestSubscriber, Limits};
@@ -156,7 +156,7 @@ impl Harness {
 
     /// The node's health report, asked until the node's queryable is reachable.
     async fn health(&self) -> NodeHealth {
-        crt_bus::health::read(&self.session, "crt-node", TIMEOUT)
+        health::read(&self.session, "crt-node", TIMEOUT)
             .await
             .unwrap_or_else(|err| panic!("{err}; crt-node's log:\n{}", self.node.log_tail()))
     }
@@ -169,32 +169,10 @@ impl Harness {
         patience: Duration,
         settled: impl Fn(&NodeHealth) -> bool,
     ) -> NodeHealth {
-        let deadline = tokio::time::Instant::now() + patience;
-        loop {
-            let health = self.health().await;
-            if settled(&health) {
-                return health;
-            }
-            assert!(
-                tokio::time::Instant::now() < deadline,
-                "awaited {awaited} for {patience:?}; last health: {health:?}"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        health::read_until(&self.session, "crt-node", patience, awaited, settled)
+            .await
+            .unwrap_or_else(|err| panic!("{err}; crt-node's log:\n{}", self.node.log_tail()))
     }
-}
-
-/// The message counters of a report (every crt-node report has them).
-fn messages(health: &NodeHealth) -> MessageCounters {
-    health
-        .messages
-        .clone()
-        .unwrap_or_else(|| panic!("a health report without messages: {health:?}"))
-}
-
-/// A setting of a report, `None` when it has no such setting.
-fn setting<'a>(health: &'a NodeHealth, name: &str) -> Option<&'a str> {
-    health.settings.get(name).map(String::as_str)
 }
 
 fn statuses(frame: &Frame) -> Vec<RestorationStatus> {

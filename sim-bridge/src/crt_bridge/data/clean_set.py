@@ -59,6 +59,13 @@ class Episode:
     info: dict
 
 
+def set_meta(benchmark: str, source: str, tasks: list[str], width: int, height: int, cameras: list[str], seed: int,
+             every: int) -> dict:
+    """What ``meta.json`` says about a clean set: what made it, at which size, from which seed."""
+    return {"benchmark": benchmark, "source": source, "tasks": tasks, "width": width, "height": height,
+            "cameras": cameras, "seed": seed, "every": every}
+
+
 class CleanSetWriter:
     """Writes kept episodes into a clean set folder; the index grows as episodes are kept."""
 

@@ -90,35 +90,16 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.episodes < 1 or args.every < 1:
             raise ValueError("--episodes and --every must be at least 1")
-        height = args.height or args.width
+        # What both recorders take: how many episodes, the render, which steps are kept.
+        common = {"episodes": args.episodes, "seed": args.seed, "width": args.width,
+                  "height": args.height or args.width, "cameras": args.camera, "every": args.every}
         if args.command == "metaworld":
             from crt_bridge.sim import resolve_tasks
 
-            tasks = resolve_tasks(args.task, args.benchmark)
-            writer = record_metaworld(
-                args.out,
-                tasks,
-                episodes=args.episodes,
-                seed=args.seed,
-                width=args.width,
-                height=height,
-                cameras=args.camera,
-                every=args.every,
-                max_steps=args.max_steps,
-                max_attempts=args.max_attempts,
-            )
+            writer = record_metaworld(args.out, resolve_tasks(args.task, args.benchmark), **common,
+                                      max_steps=args.max_steps, max_attempts=args.max_attempts)
         else:
-            writer = record_libero(
-                args.out,
-                args.task or list(range(10)),
-                episodes=args.episodes,
-                seed=args.seed,
-                width=args.width,
-                height=height,
-                cameras=args.camera,
-                steps=args.steps,
-                every=args.every,
-            )
+            writer = record_libero(args.out, args.task or list(range(10)), **common, steps=args.steps)
         print(json.dumps({"episodes": writer.kept, "images": writer.images, "out": str(args.out)}))
         return 0
     except (ValueError, OSError, RuntimeError) as err:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crt_bridge.data.clean_set import CleanSetWriter, Episode
+from crt_bridge.data.clean_set import CleanSetWriter, Episode, set_meta
 from crt_bridge.sim import episode_rng
 
 log = logging.getLogger("crt-dataset")
@@ -54,17 +54,8 @@ def record_metaworld(
     from crt_bridge.sim.metaworld import MetaWorldSim
 
     expert = MetaWorldExpert()
-    meta = {
-        "benchmark": "metaworld",
-        "source": "metaworld.policies scripted expert, successful episodes only",
-        "tasks": tasks,
-        "width": width,
-        "height": height,
-        "cameras": cameras or ["corner2"],
-        "seed": seed,
-        "every": every,
-    }
-    writer = CleanSetWriter(out, meta)
+    writer = CleanSetWriter(out, set_meta("metaworld", "metaworld.policies scripted expert, successful episodes only",
+                                          tasks, width, height, cameras or ["corner2"], seed, every))
     episode_id = 0
     try:
         for task in tasks:
@@ -135,18 +126,9 @@ def record_libero(
 ) -> CleanSetWriter:
     from crt_bridge.sim.libero import CAMERAS, LiberoSim
 
-    meta = {
-        "benchmark": "libero_10",
-        "source": "suite init states + seeded scripted workspace sweep (not task demonstrations)",
-        "tasks": [f"libero_10/{index}" for index in indices],
-        "width": width,
-        "height": height,
-        "cameras": cameras or list(CAMERAS),
-        "seed": seed,
-        "every": every,
-        "steps": steps,
-    }
-    writer = CleanSetWriter(out, meta)
+    meta = set_meta("libero_10", "suite init states + seeded scripted workspace sweep (not task demonstrations)",
+                    [f"libero_10/{index}" for index in indices], width, height, cameras or list(CAMERAS), seed, every)
+    writer = CleanSetWriter(out, meta | {"steps": steps})
     episode_id = 0
     try:
         for index in indices:

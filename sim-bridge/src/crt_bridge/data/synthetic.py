@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crt_bridge.data.clean_set import CleanSetWriter, Episode
+from crt_bridge.data.clean_set import CleanSetWriter, Episode, set_meta
 
 
 def scene(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
@@ -38,9 +38,8 @@ def record_synthetic(out: Path, *, episodes: int, steps: int, size: int, seed: i
                      task: str = "synthetic/scenes", camera: str = "camera") -> CleanSetWriter:
     """A clean set of ``episodes`` x ``steps`` procedural frames of one camera."""
     rng = np.random.default_rng(seed)
-    meta = {"benchmark": "synthetic", "source": "crt_bridge.data.synthetic.scene", "tasks": [task],
-            "width": size, "height": size, "cameras": [camera], "seed": seed, "every": 1}
-    writer = CleanSetWriter(out, meta)
+    writer = CleanSetWriter(out, set_meta("synthetic", "crt_bridge.data.synthetic.scene", [task], size, size, [camera],
+                                          seed, 1))
     try:
         for episode in range(episodes):
             images = [{camera: scene(size, size, rng)} for _ in range(steps)]
