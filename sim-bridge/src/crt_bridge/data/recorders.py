@@ -17,6 +17,7 @@ import numpy as np
 
 from crt_bridge.data.clean_set import CleanSetWriter, Episode, set_meta
 from crt_bridge.sim import episode_rng
+from crt_bridge.sim.seeds import refuse_test_seed
 
 log = logging.getLogger("crt-dataset")
 
@@ -53,6 +54,7 @@ def record_metaworld(
     from crt_bridge.sim.expert import MetaWorldExpert
     from crt_bridge.sim.metaworld import MetaWorldSim
 
+    refuse_test_seed(seed, "crt-dataset metaworld")
     expert = MetaWorldExpert()
     writer = CleanSetWriter(out, set_meta("metaworld", "metaworld.policies scripted expert, successful episodes only",
                                           tasks, width, height, cameras or ["corner2"], seed, every))
@@ -126,6 +128,7 @@ def record_libero(
 ) -> CleanSetWriter:
     from crt_bridge.sim.libero import CAMERAS, LiberoSim
 
+    refuse_test_seed(seed, "crt-dataset libero")
     meta = set_meta("libero_10", "suite init states + seeded scripted workspace sweep (not task demonstrations)",
                     [f"libero_10/{index}" for index in indices], width, height, cameras or list(CAMERAS), seed, every)
     writer = CleanSetWriter(out, meta | {"steps": steps})

@@ -60,6 +60,8 @@ def shipped_models(args: argparse.Namespace, benchmark: str) -> tuple[Path, Path
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="crt-eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("--protocol", type=Path, help="run a protocol file (eval/protocols/*.toml): its tasks, scenes, "
+                   "step cap, conditions, policy and CRT; OUT/episodes.jsonl is appended to and resumed")
     p.add_argument("--task", action="append", default=[], help="repeatable; bare names are Meta-World")
     p.add_argument("--benchmark", choices=["mt50", "libero_10"])
     p.add_argument("--episodes", type=int, default=10, help="per task")
@@ -142,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.merge:
             print(merge(args.merge, args.out, args.label, args.gated_from))
             return 0
+        if args.protocol:
+            return run_protocol_command(args)
         tasks = resolve_tasks(args.task, args.benchmark)
         conditions = select_conditions(args)
         if args.episodes < 1:
@@ -159,6 +163,34 @@ def main(argv: list[str] | None = None) -> int:
     if latencies.messages:
         print(latency_markdown(latencies.summary()))
     print(f"crt-eval: results in {args.out}/ (results.json, table.md, table.png, latency.md)")
+    return 0
+
+
+def run_protocol_command(args) -> int:
+    """``--protocol FILE``: everything comes from the file; only where the nodes are is ours."""
+    from crt_bridge.eval.protocol import ProtocolError, load
+    from crt_bridge.eval.protocol_run import run_protocol
+
+    try:
+        protocol = load(args.protocol)
+    except ProtocolError as err:
+        print(f"crt-eval: {err}", file=sys.stderr)
+        return 2
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    total = len(protocol.conditions()) * len(protocol.episodes())
+    bar = progress(total, args.no_progress)
+    try:
+        results = run_protocol(protocol, args.out, zenoh_port=args.zenoh_port, bin_dir=args.bin_dir,
+                               crt_threads=args.crt_threads, action_timeout_s=args.action_timeout_s,
+                               on_episode=lambda name, done: (bar.update(done - bar.n), bar.set_postfix_str(name)))
+    except EvalError as err:
+        print(f"crt-eval: {err}", file=sys.stderr)
+        return 1
+    finally:
+        bar.close()
+    print((args.out / "table.md").read_text())
+    print(f"crt-eval: {results['episodes']} of {total} episodes in {args.out}/ (episodes.jsonl, results.json, "
+          "table.md, table.png)")
     return 0
 
 

@@ -142,6 +142,26 @@ class Graph:
         self._check_crt_node(health)
         return health
 
+    def restart_crt_node(self, plan: GraphPlan) -> None:
+        """A crt-node for another plan (e.g. the detect gate of the gated rows). Only a crt-node
+        this evaluation started is replaced; one found running stays someone else's."""
+        own = [(name, process) for name, process in self.started if name == CRT_NODE]
+        if not own:
+            raise EvalError("the running crt-node was not started by this evaluation, so it cannot be switched "
+                            f"to gate {plan.gate!r}: stop it or run on another --zenoh-port")
+        for entry in own:
+            name, process = entry
+            process.terminate()
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait(timeout=5)
+            self.started.remove(entry)
+            log.info("stopped %s (exit %s) for a crt-node with gate %s", name, process.returncode, plan.gate)
+        self.plan = plan
+        self.health[CRT_NODE] = self._ensure_crt_node(["--zenoh-port", str(plan.zenoh_port)])
+
     def _check_crt_node(self, health: NodeHealth) -> None:
         """A crt-node found running decides what +crt means: it must be the one asked for."""
         plan, problems = self.plan, []

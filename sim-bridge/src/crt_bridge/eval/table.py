@@ -27,11 +27,15 @@ class Condition:
 
     corruption: str
     restored: bool
+    # crt-node's gate for a restored condition: "always", or "detect" (a gated row).
+    gate: str = "always"
 
     @property
     def name(self) -> str:
         base = "clean" if self.corruption == CLEAN else self.corruption
-        return f"{base}+crt" if self.restored else base
+        if not self.restored:
+            return base
+        return f"{base}+crt" if self.gate == "always" else f"{base}+crt@{self.gate}"
 
     @property
     def input_key(self) -> str:

@@ -39,7 +39,10 @@ class Simulator(Protocol):
     action_dim: int
     max_steps: int
 
-    def reset(self, episode: int) -> Observation: ...
+    def reset(self, episode: int, scene: tuple[int, int] | None = None) -> Observation:
+        """Episode ``episode``; ``scene`` = (scene seed, variation) picks its scene explicitly,
+        else the scene is drawn from (run seed, episode)."""
+        ...
 
     def step(self, action: np.ndarray) -> Observation: ...
 

@@ -77,6 +77,8 @@ class Bridge:
         self.actions = actions
         self.seed = seed
         self.config = config
+        # What the last reset reported about its scene (e.g. Meta-World's object placement).
+        self.initial_info: dict = {}
 
     def _publish(self, obs: Observation, episode: int, step: int) -> None:
         frame = build_frame(
@@ -117,11 +119,12 @@ class Bridge:
             return vector, stale
         return None, stale
 
-    def run_episode(self, episode: int) -> EpisodeResult:
+    def run_episode(self, episode: int, scene: tuple[int, int] | None = None) -> EpisodeResult:
         config = self.config
         max_steps = min(config.max_steps or self.sim.max_steps, self.sim.max_steps)
         zero = np.zeros(self.sim.action_dim, dtype=np.float32)
-        obs = self.sim.reset(episode)
+        obs = self.sim.reset(episode, scene)
+        self.initial_info = dict(obs.info)
         steps = timeouts = stale = 0
         success = False
         ended_by = "max_steps"

@@ -97,8 +97,9 @@ class LiberoSim:
     def num_init_states(self) -> int:
         return len(self._init_states)
 
-    def reset(self, episode: int) -> Observation:
-        self.init_state_index = episode % len(self._init_states)
+    def reset(self, episode: int, scene: tuple[int, int] | None = None) -> Observation:
+        # LIBERO's scenes are its suite's init states: a scene names one by its index.
+        self.init_state_index = (scene[1] if scene is not None else episode) % len(self._init_states)
         self._env.reset()
         obs = self._env.set_init_state(self._init_states[self.init_state_index])
         self._steps = 0

@@ -2,7 +2,9 @@
 
 - Tasks: any of the 50 MT50 environment names (``reach-v3``, ...); :data:`MT50` lists them.
 - Episode ``e`` of run seed ``s`` uses goal variation ``k`` of ``MT1(task, seed=s)``, with ``k``
-  drawn from :func:`~crt_bridge.sim.episode_rng` ``(s, e)``: reproducible, and episodes differ.
+  drawn from :func:`~crt_bridge.sim.episode_rng` ``(s, e)``: reproducible, and episodes differ
+  (two episodes may draw the same ``k``). An evaluation protocol names each episode's scene
+  instead, ``(seed, k)``: variation ``k`` of ``MT1(task, seed)``, so its scenes are distinct.
 - Rendering: our own ``mujoco.Renderer`` per size with the CPU fast-render settings (no
   multisampling, no shadows, no reflections: ~10x faster than the default). The ``corner*``
   cameras come out rolled 180°; they are turned upright here.
@@ -95,7 +97,9 @@ class MetaWorldSim:
         self.seed = seed
         self._env = envs[name](render_mode=None, width=width, height=height)
         self._env.seed(seed)
+        self._metaworld = metaworld
         self._tasks = metaworld.MT1(name, seed=seed).train_tasks
+        self._tasks_of_seed = {seed: self._tasks}
         self.max_steps = max_steps or self._env.max_path_length
         available = [self._env.model.camera(i).name for i in range(self._env.model.ncam)]
         self.cameras = tuple(cameras or [DEFAULT_CAMERA])
@@ -105,11 +109,23 @@ class MetaWorldSim:
         self._renderer = FastRenderer(self._env.model, self._env.data, width, height)
         self.variation: int | None = None
 
-    def reset(self, episode: int) -> Observation:
-        self.variation = int(episode_rng(self.seed, episode).integers(len(self._tasks)))
-        self._env.set_task(self._tasks[self.variation])
+    def reset(self, episode: int, scene: tuple[int, int] | None = None) -> Observation:
+        if scene is None:
+            tasks = self._tasks
+            self.variation = int(episode_rng(self.seed, episode).integers(len(tasks)))
+        else:
+            scene_seed, self.variation = scene
+            if scene_seed not in self._tasks_of_seed:
+                self._tasks_of_seed[scene_seed] = self._metaworld.MT1(self.name, seed=scene_seed).train_tasks
+            tasks = self._tasks_of_seed[scene_seed]
+            if not 0 <= self.variation < len(tasks):
+                raise ValueError(f"{self.name}: variation {self.variation} of seed {scene_seed} does not exist "
+                                 f"(0-{len(tasks) - 1})")
+        self._env.set_task(tasks[self.variation])
         state, _ = self._env.reset()
-        return Observation(images=self._render(), state=state, info={"variation": self.variation})
+        # The placement this variation put the object (and goal) at: what makes a scene a scene.
+        placement = [float(v) for v in self._env._last_rand_vec]
+        return Observation(images=self._render(), state=state, info={"variation": self.variation, "scene": placement})
 
     def step(self, action: np.ndarray) -> Observation:
         action = np.asarray(action, dtype=np.float32)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from crt_bridge.sim import make_simulator, resolve_tasks
+from crt_bridge.sim.seeds import ReservedSeedRefused, refuse_test_seed
 
 
 def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str, noise: list[float],
@@ -73,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="per-episode std of the executed-action noise, cycled")
     parser.add_argument("--max-steps", type=int, default=200)
     args = parser.parse_args(argv)
+    try:
+        refuse_test_seed(args.seed, "crt-vla-collect")
+    except ReservedSeedRefused as err:
+        print(err, file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {"seed": args.seed, "size": args.size, "camera": args.camera, "noise": args.noise, "tasks": []}
     for task in resolve_tasks(args.task, None):

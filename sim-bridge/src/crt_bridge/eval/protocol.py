@@ -1,0 +1,164 @@
+"""Evaluation protocols as files: what is run, on which scenes, with what, decided before running.
+
+A protocol (``eval/protocols/*.toml``) names the benchmark's tasks, the scene seeds and how many
+distinct scenes per task, one step cap for every condition, the conditions, and the policy and
+CRT it is meant for with their SHA-256 (a node running anything else is refused). Its scenes are
+drawn **without replacement** from its seeds: scene ``(seed, variation)`` is variation
+``variation`` of ``MT1(task, seed)``; the protocol takes the first ``episodes_per_task`` of a
+permutation of all its (seed, variation) pairs that is fixed by the protocol's name and the task.
+A ``test`` protocol's seeds must lie in the test range, a ``dev`` one's in the dev range
+(:mod:`crt_bridge.sim.seeds`).
+
+    name = "metaworld-pixel-dev"
+    purpose = "dev"                       # or "test"
+    benchmark = "metaworld"
+    tasks = ["button-press-topdown-v3", "handle-press-v3"]
+    scene_seeds = [500]
+    episodes_per_task = 20
+    max_steps = 150
+    size = 120
+    camera = "corner2"
+    corruption_seed = 0
+    corruptions = ["centered-square", "gaussian-noise:0.2", ...]   # default: the paper's five
+    gated = true                          # also every +crt condition through crt-node's detect gate
+    [policy]
+    path = "sim-bridge/checkpoints/metaworld-pixel"
+    sha256 = "..."                        # crt_bridge.bus.health.directory_sha256 of the folder
+    [crt]
+    model = "models/metaworld.onnx"
+    sha256 = "..."
+    detector = "models/detector-metaworld.onnx"
+    detector_sha256 = "..."
+    threshold = 0.5
+"""
+
+from __future__ import annotations
+
+import hashlib
+import random
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from crt_bridge.eval.table import PAPER_CORRUPTIONS, Condition, paper_conditions
+from crt_bridge.sim.seeds import PURPOSES
+
+REPO = Path(__file__).resolve().parents[4]
+VARIATIONS_PER_SEED = 50  # MT1 gives 50 object/goal placements per seed
+
+
+class ProtocolError(ValueError):
+    """The protocol file is not one that can be run; the message says what to fix."""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One episode's scene: variation ``variation`` of the task's scenes under ``seed``."""
+
+    seed: int
+    variation: int
+
+
+@dataclass(frozen=True)
+class PlannedEpisode:
+    task: str  # full name, e.g. metaworld/reach-v3
+    episode: int  # the episode id: it seeds the corruption draws, the same in every condition
+    scene: Scene
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    purpose: str
+    benchmark: str
+    tasks: list[str]
+    scene_seeds: list[int]
+    episodes_per_task: int
+    max_steps: int
+    size: int
+    camera: str
+    corruption_seed: int
+    corruptions: list[str]
+    gated: bool
+    policy_path: Path
+    policy_sha256: str
+    model: Path
+    model_sha256: str
+    detector: Path | None
+    detector_sha256: str | None
+    threshold: float
+    source: dict = field(repr=False)  # the file as parsed, for results.json
+    sha256: str = ""  # of the file's bytes
+
+    def conditions(self) -> list[Condition]:
+        """The paper's twelve (clean, clean+crt, each corruption without and with the CRT), then,
+        when ``gated``, every +crt condition again through the detect gate."""
+        plain = paper_conditions(self.corruptions)
+        gated = [Condition(c.corruption, True, gate="detect") for c in plain if c.restored] if self.gated else []
+        return plain + gated
+
+    def episodes(self) -> list[PlannedEpisode]:
+        """Every episode of every task, scenes distinct within a task."""
+        planned = []
+        for t_index, task in enumerate(self.tasks):
+            pool = [Scene(seed, v) for seed in self.scene_seeds for v in range(VARIATIONS_PER_SEED)]
+            random.Random(f"{self.name}/{task}").shuffle(pool)
+            for e in range(self.episodes_per_task):
+                planned.append(PlannedEpisode(task, t_index * self.episodes_per_task + e, pool[e]))
+        return planned
+
+
+def load(path: str | Path) -> Protocol:
+    """Reads and checks a protocol file."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+        data = tomllib.loads(raw.decode())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ProtocolError(f"cannot read protocol {path}: {err}") from err
+
+    def need(table: dict, key: str, kind, where: str = ""):
+        if key not in table:
+            raise ProtocolError(f"{path}: {where}{key} is missing")
+        value = table[key]
+        if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+            raise ProtocolError(f"{path}: {where}{key} must be {getattr(kind, '__name__', kind)}, not {value!r}")
+        return value
+
+    purpose = need(data, "purpose", str)
+    if purpose not in PURPOSES:
+        raise ProtocolError(f"{path}: purpose must be one of {', '.join(PURPOSES)}, not {purpose!r}")
+    seeds = need(data, "scene_seeds", list)
+    allowed = PURPOSES[purpose]
+    if not seeds or any(not isinstance(s, int) or s not in allowed for s in seeds):
+        raise ProtocolError(f"{path}: a {purpose} protocol's scene_seeds must lie in {allowed.start}-"
+                            f"{allowed.stop - 1}, not {seeds}")
+    if len(set(seeds)) != len(seeds):
+        raise ProtocolError(f"{path}: scene_seeds repeats a seed: {seeds}")
+    benchmark = need(data, "benchmark", str)
+    if benchmark != "metaworld":
+        raise ProtocolError(f"{path}: benchmark {benchmark!r} has no protocol runner yet (metaworld only)")
+    tasks = [f"metaworld/{t}" if "/" not in t else t for t in need(data, "tasks", list)]
+    if not tasks or len(set(tasks)) != len(tasks):
+        raise ProtocolError(f"{path}: tasks must be a non-empty list without repeats")
+    per_task = need(data, "episodes_per_task", int)
+    if not 1 <= per_task <= VARIATIONS_PER_SEED * len(seeds):
+        raise ProtocolError(f"{path}: episodes_per_task must be 1-{VARIATIONS_PER_SEED * len(seeds)} "
+                            f"({VARIATIONS_PER_SEED} distinct scenes per seed), not {per_task}")
+    corruptions = data.get("corruptions", [spec for spec, _ in PAPER_CORRUPTIONS])
+    policy, crt = need(data, "policy", dict), need(data, "crt", dict)
+    gated = bool(data.get("gated", False))
+    detector = crt.get("detector")
+    if gated and not detector:
+        raise ProtocolError(f"{path}: gated = true needs crt.detector and crt.detector_sha256")
+    return Protocol(
+        name=need(data, "name", str), purpose=purpose, benchmark=benchmark, tasks=tasks, scene_seeds=seeds,
+        episodes_per_task=per_task, max_steps=need(data, "max_steps", int), size=need(data, "size", int),
+        camera=data.get("camera", "corner2"), corruption_seed=int(data.get("corruption_seed", 0)),
+        corruptions=list(corruptions), gated=gated,
+        policy_path=REPO / need(policy, "path", str, "policy."), policy_sha256=need(policy, "sha256", str, "policy."),
+        model=REPO / need(crt, "model", str, "crt."), model_sha256=need(crt, "sha256", str, "crt."),
+        detector=REPO / detector if detector else None,
+        detector_sha256=crt.get("detector_sha256") if detector else None,
+        threshold=float(crt.get("threshold", 0.5)), source=data, sha256=hashlib.sha256(raw).hexdigest(),
+    )

@@ -1,0 +1,211 @@
+"""``crt-eval --protocol FILE``: a protocol run, append-only and resumable.
+
+Every finished episode is one line of ``OUT/episodes.jsonl`` (condition, task, episode id, scene,
+scene hash, success, steps, timeouts, per-hop latency), written before the next one starts; a run
+that is stopped starts again where it was, so a protocol of hours can span several sittings and
+nothing is lost. A log belongs to one protocol file (its sha256): resuming under another is refused.
+``results.json``, ``table.md`` and ``table.png`` are rewritten from the log after every condition
+(:mod:`crt_bridge.eval.report`).
+
+Before anything runs, the files the protocol names must have the sha256 it pins, and every node
+found running must report (``NodeHealth``) the same model, detector, threshold, gate and policy;
+within a task no scene may repeat (checked on the simulator's own placement, not on ids).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, open_session
+from crt_bridge.bus.health import directory_sha256, file_sha256
+from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
+from crt_bridge.eval.protocol import REPO, PlannedEpisode, Protocol
+from crt_bridge.eval.report import bar_plot, markdown, summarize
+from crt_bridge.eval.run import RecordingActions
+from crt_bridge.eval.table import Condition
+from crt_bridge.sim import make_simulator
+from crt_bridge.sim.bridge import Bridge, BridgeConfig
+
+log = logging.getLogger("crt-eval")
+LOG = "episodes.jsonl"
+
+
+def git_revision() -> str:
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True).stdout.strip()
+
+    revision = git("rev-parse", "--short", "HEAD") or "unknown"
+    return revision + ("+uncommitted" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def scene_hash(info: dict) -> str:
+    """What makes two episodes the same scene: the simulator's placement (Meta-World's rand vec)."""
+    placement = info.get("scene")
+    if placement is None:
+        raise EvalError("the simulator reported no scene placement: scenes cannot be checked distinct")
+    return hashlib.sha256(json.dumps([round(v, 9) for v in placement]).encode()).hexdigest()[:16]
+
+
+class EpisodeLog:
+    """OUT/episodes.jsonl: read on start, appended to (and flushed) after every episode."""
+
+    def __init__(self, path: Path, protocol: Protocol):
+        self.path = path
+        self.records: list[dict] = []
+        if path.exists():
+            for number, line in enumerate(path.read_text().splitlines(), start=1):
+                if not line.strip():
+                    continue
+                record = json.loads(line)
+                if record["protocol_sha256"] != protocol.sha256:
+                    raise EvalError(f"{path}:{number} belongs to another protocol (sha256 "
+                                    f"{record['protocol_sha256'][:16]}, this one {protocol.sha256[:16]}): "
+                                    "pick a new --out")
+                self.records.append(record)
+        self._done = {(r["condition"], r["task"], r["episode"]) for r in self.records}
+        self._scenes: dict[tuple[str, str], dict[str, int]] = {}
+        for record in self.records:
+            self._scenes.setdefault((record["condition"], record["task"]), {})[record["scene_hash"]] = record["episode"]
+
+    def done(self, condition: str, task: str, episode: int) -> bool:
+        return (condition, task, episode) in self._done
+
+    def append(self, record: dict) -> None:
+        seen = self._scenes.setdefault((record["condition"], record["task"]), {})
+        if record["scene_hash"] in seen:
+            raise EvalError(f"{record['task']}: episode {record['episode']} is the scene of episode "
+                            f"{seen[record['scene_hash']]} again (hash {record['scene_hash']}): the protocol's "
+                            "scenes must be distinct")
+        seen[record["scene_hash"]] = record["episode"]
+        with self.path.open("a") as handle:
+            handle.write(json.dumps(record, sort_keys=True) + "\n")
+        self.records.append(record)
+        self._done.add((record["condition"], record["task"], record["episode"]))
+
+
+def check_pinned_files(protocol: Protocol) -> None:
+    """The policy, CRT and detector on disk are the ones the protocol pins."""
+    pinned = [("policy", protocol.policy_path, protocol.policy_sha256, directory_sha256),
+              ("crt.model", protocol.model, protocol.model_sha256, file_sha256)]
+    if protocol.gated:
+        pinned.append(("crt.detector", protocol.detector, protocol.detector_sha256, file_sha256))
+    for what, path, wanted, digest in pinned:
+        if not path.exists():
+            raise EvalError(f"{what} {path} does not exist")
+        got = digest(path)
+        if got != wanted:
+            raise EvalError(f"{what} {path} has sha256 {got}, the protocol pins {wanted}: this protocol is for "
+                            "another file (write a new protocol for a new model; never edit a test protocol)")
+
+
+def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str | None, crt_threads: int,
+                 action_timeout_s: float, on_episode: Callable[[str, int], None] = lambda name, n: None) -> dict:
+    """Runs every episode of every condition not yet in the log; returns results.json's content."""
+    check_pinned_files(protocol)
+    out.mkdir(parents=True, exist_ok=True)
+    episode_log = EpisodeLog(out / LOG, protocol)
+    conditions = protocol.conditions()
+    plan = GraphPlan(
+        zenoh_port=zenoh_port, corruption_seed=protocol.corruption_seed, needs_crt=True, model=protocol.model,
+        gate="always", detector=protocol.detector, threshold=protocol.threshold, crt_threads=crt_threads,
+        policy_path=protocol.policy_path, bin_dir=bin_dir, logs=out / "logs",
+    )
+    session = open_session(port=zenoh_port)
+    graph = Graph(session, plan)
+    sims: dict = {}
+    nodes: dict[str, dict] = {}
+    try:
+        graph.ensure()
+        frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge")
+        actions = RecordingActions(LatestSubscriber.actions(session, keys.ACTION))
+        if not frames.wait_for_subscriber(30):
+            raise EvalError("nobody subscribes robot/cam/raw (corrupt-node?)")
+        bridge_config = BridgeConfig(action_timeout_s=action_timeout_s, max_steps=protocol.max_steps)
+        for gate in ("always", "detect"):
+            gated = [c for c in conditions if (c.gate if c.restored else "always") == gate]
+            if not gated or all(episode_log.done(c.name, e.task, e.episode) for c in gated
+                                for e in protocol.episodes()):
+                continue
+            if gate != graph.plan.gate:
+                graph.restart_crt_node(dataclasses.replace(graph.plan, gate=gate))
+            nodes[gate] = graph.identities()
+            for condition in gated:
+                _run_condition(condition, protocol, graph, frames, actions, sims, bridge_config, episode_log,
+                               on_episode)
+                write_outputs(protocol, conditions, episode_log.records, nodes, out)
+    finally:
+        for sim in sims.values():
+            sim.close()
+        graph.stop()
+        session.close()
+    return write_outputs(protocol, conditions, episode_log.records, nodes, out)
+
+
+def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frames, actions: RecordingActions,
+                   sims: dict, bridge_config: BridgeConfig, episode_log: EpisodeLog, on_episode) -> None:
+    todo = [e for e in protocol.episodes() if not episode_log.done(condition.name, e.task, e.episode)]
+    if not todo:
+        return
+    graph.configure(condition)
+    time.sleep(0.5)  # let the re-declared subscriber meet the publishers
+    for planned in todo:
+        if planned.task not in sims:
+            sims[planned.task] = make_simulator(planned.task, seed=protocol.scene_seeds[0], width=protocol.size,
+                                                height=protocol.size, cameras=[protocol.camera])
+        bridge = Bridge(sims[planned.task], frames, actions, protocol.scene_seeds[0], bridge_config)
+        actions.restart()
+        started = time.monotonic()
+        result = json.loads(bridge.run_episode(planned.episode, (planned.scene.seed, planned.scene.variation))
+                            .to_json())
+        episode_log.append(_record(protocol, condition, planned, result, bridge.initial_info, actions,
+                                   time.monotonic() - started))
+        on_episode(condition.name, len(episode_log.records))
+
+
+def _record(protocol: Protocol, condition: Condition, planned: PlannedEpisode, result: dict, info: dict,
+            actions: RecordingActions, wall_s: float) -> dict:
+    return {
+        "protocol": protocol.name, "protocol_sha256": protocol.sha256, "condition": condition.name,
+        "task": planned.task, "episode": planned.episode, "scene_seed": planned.scene.seed,
+        "variation": planned.scene.variation, "scene_hash": scene_hash(info), "success": bool(result["success"]),
+        "steps": result["steps"], "timeouts": result["timeouts"], "stale_actions": result["stale_actions"],
+        "ended_by": result["ended_by"], "wall_s": round(wall_s, 3),
+        "latency_ms": {row["segment"]: {"p50": round(row["p50_ms"], 3), "p99": round(row["p99_ms"], 3)}
+                       for row in actions.latencies.summary()},
+    }
+
+
+def write_outputs(protocol: Protocol, conditions: list[Condition], records: list[dict], nodes: dict,
+                  out: Path) -> dict:
+    """results.json from the log, then table.md and table.png from results.json."""
+    names = [c.name for c in conditions]
+    wall = {name: sum(r["wall_s"] for r in records if r["condition"] == name) for name in names}
+    count = {name: sum(1 for r in records if r["condition"] == name) for name in names}
+    results = {
+        "protocol": protocol.source | {"name": protocol.name, "tasks": protocol.tasks},
+        "protocol_sha256": protocol.sha256,
+        "git_revision": git_revision(),
+        "nodes": nodes,
+        "episodes": len(records),
+        "timeouts": sum(r["timeouts"] for r in records),
+        "episodes_per_minute": {name: round(60 * count[name] / wall[name], 2) if wall[name] else None
+                                for name in names},
+        "summary": summarize(names, records),
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+    render(out)
+    return results
+
+
+def render(out: Path) -> None:
+    """table.md and table.png of the results.json in ``out`` (what the committed-table test checks)."""
+    results = json.loads((out / "results.json").read_text())
+    (out / "table.md").write_text(markdown(results))
+    bar_plot(results, out / "table.png")

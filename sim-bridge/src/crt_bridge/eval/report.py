@@ -1,0 +1,116 @@
+"""A protocol run's numbers, from its episode log alone: results.json, table.md, table.png.
+
+Every cell is ``k/n`` with its Wilson 95 % interval. Every ``+crt`` cell is compared with the same
+corruption unrestored on the same scenes (exact McNemar: p, and how many episodes the CRT gained
+and lost), and every cell carries SR(cell)/SR(clean), the ratio the paper's claim is about. One
+function makes each output from the one before it, so a committed table is always what its JSON
+says (a test holds them together).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from crt_bridge.eval.stats import paired, wilson
+
+ALPHA = 0.05
+
+
+def _base(name: str) -> str:
+    """The unrestored condition a restored one is compared with."""
+    return name.split("+crt")[0]
+
+
+def summarize(conditions: list[str], episodes: list[dict]) -> list[dict]:
+    """One summary per condition, in protocol order, from the episode records."""
+    by_condition: dict[str, dict] = {name: {} for name in conditions}
+    for record in episodes:
+        by_condition[record["condition"]][(record["task"], record["episode"])] = bool(record["success"])
+    clean = by_condition.get("clean", {})
+    clean_rate = sum(clean.values()) / len(clean) if clean else None
+    out = []
+    for name in conditions:
+        outcomes = by_condition[name]
+        k, n = sum(outcomes.values()), len(outcomes)
+        low, high = wilson(k, n)
+        row = {"name": name, "k": k, "n": n, "success_rate": k / n if n else None, "wilson95": [low, high],
+               "ratio_to_clean": (k / n) / clean_rate if n and clean_rate else None}
+        if "+crt" in name:
+            against = _base(name)
+            test = paired(by_condition.get(against, {}), outcomes)
+            row["vs"] = {"condition": against, "n": test.n, "gained": test.gained, "lost": test.lost,
+                         "mcnemar_p": test.p, "significant": test.p < ALPHA}
+        out.append(row)
+    return out
+
+
+def _percent(rate: float | None) -> str:
+    return "--" if rate is None else f"{100 * rate:.1f}"
+
+
+def markdown(results: dict) -> str:
+    """table.md of a protocol run's results.json."""
+    protocol = results["protocol"]
+    lines = [
+        f"# {protocol['name']} ({protocol['purpose']} protocol)",
+        "",
+        f"Tasks: {', '.join(protocol['tasks'])}; {protocol['episodes_per_task']} distinct scenes per task "
+        f"(scene seeds {protocol['scene_seeds']}); step cap {protocol['max_steps']} in every condition; "
+        f"{protocol['size']}² `{protocol.get('camera', 'corner2')}`. Protocol sha256 "
+        f"`{results['protocol_sha256'][:16]}`, git `{results['git_revision']}`.",
+        "",
+        "| condition | k/n | SR % | 95 % CI | SR / SR(clean) | vs unrestored: gained / lost | McNemar p |",
+        "|---|---:|---:|---|---:|---|---:|",
+    ]
+    for row in results["summary"]:
+        low, high = row["wilson95"]
+        ratio = "--" if row["ratio_to_clean"] is None else f"{row['ratio_to_clean']:.2f}"
+        vs, p = "", ""
+        if "vs" in row:
+            vs = f"+{row['vs']['gained']} / -{row['vs']['lost']} (of {row['vs']['n']})"
+            p = f"{row['vs']['mcnemar_p']:.3g}" + (" **significant**" if row["vs"]["significant"] else "")
+        lines.append(f"| {row['name']} | {row['k']}/{row['n']} | {_percent(row['success_rate'])} | "
+                     f"{100 * low:.1f}-{100 * high:.1f} | {ratio} | {vs} | {p} |")
+    lines += ["", f"Significant: exact two-sided McNemar p < {ALPHA}, paired by scene. Timeouts: "
+              f"{results['timeouts']} lockstep timeouts in {results['episodes']} episodes."]
+    return "\n".join(lines) + "\n"
+
+
+def bar_plot(results: dict, path: Path) -> None:
+    """table.png: one bar per condition with its Wilson interval, grouped by corruption."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = results["summary"]
+    groups: dict[str, list[dict]] = {}
+    for row in rows:
+        groups.setdefault(_base(row["name"]), []).append(row)
+    fig, axis = plt.subplots(figsize=(max(6, 1.6 * len(groups)), 3.6))
+    x, ticks, labels = 0.0, [], []
+    colours = {"": "#888888", "+crt": "#3b6ea5", "+crt@detect": "#6aa84f"}
+    for base, members in groups.items():
+        start = x
+        for row in members:
+            kind = row["name"][len(base):]
+            rate = row["success_rate"] or 0.0
+            low, high = row["wilson95"]
+            axis.bar(x, 100 * rate, width=0.8, color=colours.get(kind, "#999999"),
+                     label=kind or "unrestored")
+            axis.errorbar(x, 100 * rate, yerr=[[100 * (rate - low)], [100 * (high - rate)]], color="black",
+                          capsize=3, linewidth=1)
+            x += 1
+        ticks.append((start + x - 1) / 2)
+        labels.append(base.replace("horizontal-lines", "lines").replace("gaussian-noise", "noise"))
+        x += 0.6
+    handles, names = axis.get_legend_handles_labels()
+    unique = dict(zip(names, handles, strict=True))
+    axis.legend(unique.values(), unique.keys(), fontsize=8)
+    axis.set_xticks(ticks, labels, fontsize=8)
+    axis.set_ylabel("success %")
+    axis.set_ylim(0, 100)
+    axis.set_title(f"{results['protocol']['name']}: success with 95 % intervals", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

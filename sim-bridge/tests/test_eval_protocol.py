@@ -1,0 +1,149 @@
+"""Protocols, held-out seeds and the statistics of the table: what makes a closed-loop number
+trustworthy, checked without running a policy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from crt_bridge.eval.protocol import ProtocolError, load
+from crt_bridge.eval.report import markdown, summarize
+from crt_bridge.eval.stats import mcnemar_exact, paired, wilson
+from crt_bridge.sim.seeds import TEST_SEEDS, ReservedSeedRefused, refuse_test_seed
+
+REPO = Path(__file__).resolve().parents[2]
+PROTOCOLS = sorted((REPO / "eval" / "protocols").glob("*.toml"))
+TEMPLATE = """
+name = "{name}"
+purpose = "{purpose}"
+benchmark = "metaworld"
+tasks = ["reach-v3", "push-v3"]
+scene_seeds = {seeds}
+episodes_per_task = {per_task}
+max_steps = 10
+size = 64
+[policy]
+path = "sim-bridge/checkpoints/metaworld-pixel"
+sha256 = "x"
+[crt]
+model = "models/metaworld.onnx"
+sha256 = "y"
+"""
+
+
+def write(tmp_path: Path, **fields) -> Path:
+    values = {"name": "t", "purpose": "dev", "seeds": "[500]", "per_task": 5} | fields
+    path = tmp_path / "p.toml"
+    path.write_text(TEMPLATE.format(**values))
+    return path
+
+
+@pytest.mark.parametrize("path", PROTOCOLS, ids=[p.stem for p in PROTOCOLS])
+def test_every_shipped_protocol_draws_distinct_scenes_from_its_own_seed_range(path):
+    protocol = load(path)
+    episodes = protocol.episodes()
+    for task in protocol.tasks:
+        scenes = [e.scene for e in episodes if e.task == task]
+        assert len(scenes) == protocol.episodes_per_task == len(set(scenes)), task
+    assert len({e.episode for e in episodes}) == len(episodes), "episode ids repeat"
+    assert all(s in TEST_SEEDS for s in protocol.scene_seeds) == (protocol.purpose == "test")
+    # The same file gives the same plan (the scenes are fixed before anything runs).
+    assert load(path).episodes() == episodes
+
+
+def test_the_test_and_dev_protocols_share_no_scene():
+    plans = {load(p).purpose: {(e.task, e.scene) for e in load(p).episodes()} for p in PROTOCOLS}
+    assert set(plans) == {"dev", "test"}
+    assert not plans["dev"] & plans["test"]
+
+
+def test_a_protocols_seeds_must_match_its_purpose(tmp_path):
+    with pytest.raises(ProtocolError, match="test protocol's scene_seeds must lie in 1000-1999"):
+        load(write(tmp_path, purpose="test", seeds="[500]"))
+    with pytest.raises(ProtocolError, match="dev protocol's scene_seeds must lie in 500-999"):
+        load(write(tmp_path, purpose="dev", seeds="[1000]"))
+    with pytest.raises(ProtocolError, match="purpose must be one of"):
+        load(write(tmp_path, purpose="final"))
+    with pytest.raises(ProtocolError, match="episodes_per_task must be 1-50"):
+        load(write(tmp_path, per_task=51))
+    assert len(load(write(tmp_path, seeds="[500, 501]", per_task=80)).episodes()) == 160
+
+
+def test_scenes_are_distinct_in_the_simulator_too(gl, tmp_path):
+    """Distinct (seed, variation) ids are distinct placements: checked on Meta-World itself."""
+    from crt_bridge.eval.protocol_run import scene_hash
+    from crt_bridge.sim.metaworld import MetaWorldSim
+
+    protocol = load(write(tmp_path, per_task=12))
+    sim = MetaWorldSim("reach-v3", seed=500, width=32, height=32)
+    try:
+        hashes = [scene_hash(sim.reset(e.episode, (e.scene.seed, e.scene.variation)).info)
+                  for e in protocol.episodes() if e.task == "metaworld/reach-v3"]
+        assert len(set(hashes)) == 12
+        again = sim.reset(0, (500, 7)).info
+        assert scene_hash(again) == scene_hash(sim.reset(3, (500, 7)).info), "a scene is its (seed, variation)"
+    finally:
+        sim.close()
+
+
+def test_data_collectors_refuse_test_seeds(tmp_path, console_script):
+    import subprocess
+
+    with pytest.raises(ReservedSeedRefused, match="reserved for the test protocols"):
+        refuse_test_seed(1000, "me")
+    refuse_test_seed(999, "me")  # a dev seed is fine for a collector
+    from crt_bridge.data.recorders import record_libero, record_metaworld
+
+    for record in (record_metaworld, record_libero):
+        with pytest.raises(ReservedSeedRefused):
+            record(tmp_path / record.__name__, ["x"], episodes=1, seed=1234, width=8, height=8, cameras=None,
+                   **({"steps": 1} if record is record_libero else {}))
+    run = subprocess.run([console_script("crt-vla-collect"), str(tmp_path / "c"), "--task", "reach-v3",
+                          "--seed", "1500"], capture_output=True, text=True)
+    assert run.returncode == 2 and "reserved for the test protocols" in run.stderr
+    run = subprocess.run([console_script("crt-dataset"), "metaworld", str(tmp_path / "d"), "--task", "reach-v3",
+                          "--seed", "1001"], capture_output=True, text=True)
+    assert run.returncode == 2 and "reserved for the test protocols" in run.stderr
+
+
+def test_wilson_and_exact_mcnemar_against_known_values():
+    low, high = wilson(4, 12)
+    assert (round(low, 4), round(high, 4)) == (0.1381, 0.6094)
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == pytest.approx(1.0)
+    # 4/12 -> 7/12 with 3 gained and 0 lost is p = 0.25; the issue's pooled 33/60 -> 37/60 example
+    # is 12 gained, 8 lost.
+    assert mcnemar_exact(3, 0) == pytest.approx(0.25)
+    assert mcnemar_exact(12, 8) == pytest.approx(0.5034, abs=1e-4)
+    assert mcnemar_exact(0, 0) == 1.0
+    assert mcnemar_exact(10, 0) == pytest.approx(2 / 1024)
+    both = paired({("t", 0): True, ("t", 1): False, ("t", 2): False}, {("t", 0): False, ("t", 1): True, ("t", 3): True})
+    assert (both.n, both.gained, both.lost) == (2, 1, 1)
+
+
+def test_the_summary_pairs_by_scene_and_the_table_says_what_the_json_says():
+    records = []
+    for episode in range(20):
+        records.append({"condition": "clean", "task": "t", "episode": episode, "success": episode < 18})
+        records.append({"condition": "noise", "task": "t", "episode": episode, "success": episode < 4})
+        records.append({"condition": "noise+crt", "task": "t", "episode": episode, "success": episode < 16})
+    summary = summarize(["clean", "noise", "noise+crt"], records)
+    crt = summary[2]
+    assert (crt["k"], crt["n"]) == (16, 20)
+    assert (crt["vs"]["gained"], crt["vs"]["lost"], crt["vs"]["significant"]) == (12, 0, True)
+    assert crt["ratio_to_clean"] == pytest.approx(16 / 18)
+    results = {"protocol": {"name": "p", "purpose": "dev", "tasks": ["t"], "episodes_per_task": 20,
+                            "scene_seeds": [500], "max_steps": 10, "size": 64},
+               "protocol_sha256": "ab" * 32, "git_revision": "abc", "summary": summary, "timeouts": 0, "episodes": 60}
+    table = markdown(json.loads(json.dumps(results)))
+    assert "| noise+crt | 16/20 | 80.0 | 58.4-91.9 | 0.89 | +12 / -0 (of 20) | 0.000488 **significant** |" in table
+
+
+def test_committed_protocol_tables_are_what_their_json_makes():
+    """A protocol run's table.md is rendered from its results.json: nothing edited by hand."""
+    folders = [p.parent for p in (REPO / "results").glob("*/results.json")
+               if "protocol_sha256" in json.loads(p.read_text())]
+    for folder in folders:
+        results = json.loads((folder / "results.json").read_text())
+        assert (folder / "table.md").read_text() == markdown(results), folder

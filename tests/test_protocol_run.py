@@ -1,0 +1,101 @@
+"""``crt-eval --protocol`` end to end on a loopback bus: a small dev protocol, run whole and run
+interrupted then resumed, gives the same episodes; a file that is not the pinned one is refused."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from crt_bridge.bus.health import directory_sha256, file_sha256
+
+FIXTURES = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures"
+PROTOCOL = """
+name = "tiny-dev"
+purpose = "dev"
+benchmark = "metaworld"
+tasks = ["reach-v3"]
+scene_seeds = [500]
+episodes_per_task = 2
+max_steps = 3
+size = 120
+corruptions = ["centered-square"]
+gated = true
+[policy]
+path = "{policy}"
+sha256 = "{policy_sha}"
+[crt]
+model = "{model}"
+sha256 = "{model_sha}"
+detector = "{detector}"
+detector_sha256 = "{detector_sha}"
+threshold = 0.5
+"""
+
+
+def protocol_file(tmp_path: Path, model_sha: str | None = None) -> Path:
+    from crt_bridge.vla.pixel_policy import random_checkpoint
+
+    policy = tmp_path / "policy"
+    if not policy.exists():
+        random_checkpoint(policy, size=120, seed=0)
+    model, detector = FIXTURES / "crt-tiny.onnx", FIXTURES / "detector-dark.onnx"
+    path = tmp_path / ("protocol.toml" if model_sha is None else "wrong.toml")
+    path.write_text(PROTOCOL.format(policy=policy, policy_sha=directory_sha256(policy), model=model,
+                                    model_sha=model_sha or file_sha256(model), detector=detector,
+                                    detector_sha=file_sha256(detector)))
+    return path
+
+
+def crt_eval(protocol: Path, out: Path, port: int, bin_dir: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "crt_bridge.eval.cli", "--protocol", str(protocol), "--out", str(out),
+         "--zenoh-port", str(port), "--bin-dir", bin_dir, "--no-progress"],
+        capture_output=True, text=True, timeout=600,
+    )
+
+
+def episodes(out: Path) -> list[tuple]:
+    lines = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    return sorted((r["condition"], r["task"], r["episode"], r["scene_hash"], r["success"], r["steps"]) for r in lines)
+
+
+def test_a_resumed_protocol_run_equals_an_uninterrupted_one(tmp_path, port, rust_bin):
+    from crt_bridge.eval.report import markdown
+
+    protocol = protocol_file(tmp_path)
+    bin_dir = str(Path(rust_bin("crt-node")).parent)
+    whole = crt_eval(protocol, tmp_path / "whole", port, bin_dir)
+    assert whole.returncode == 0, whole.stderr[-3000:]
+    # clean, clean+crt, the square without and with the CRT, and the two +crt rows gated: 6 x 2.
+    assert len(episodes(tmp_path / "whole")) == 12
+
+    # Interrupted after 5 episodes (the log keeps what finished), then resumed.
+    resumed = tmp_path / "resumed"
+    assert crt_eval(protocol, resumed, port, bin_dir).returncode == 0
+    lines = (resumed / "episodes.jsonl").read_text().splitlines()
+    (resumed / "episodes.jsonl").write_text("\n".join(lines[:5]) + "\n")
+    again = crt_eval(protocol, resumed, port, bin_dir)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert episodes(resumed) == episodes(tmp_path / "whole")
+
+    results = json.loads((resumed / "results.json").read_text())
+    assert results["protocol"]["name"] == "tiny-dev" and len(results["protocol_sha256"]) == 64
+    assert results["git_revision"]
+    # What ran, as the nodes reported it: the +crt rows through the model, the gated rows through
+    # the detector too.
+    assert {c["role"] for c in results["nodes"]["always"]["crt-node"]["components"]} == {"model"}
+    assert {c["role"] for c in results["nodes"]["detect"]["crt-node"]["components"]} == {"model", "detector"}
+    assert results["nodes"]["always"]["crt-vla"]["components"][0]["sha256"] == directory_sha256(tmp_path / "policy")
+    names = [row["name"] for row in results["summary"]]
+    assert names[-2:] == ["clean+crt@detect", "centered-square+crt@detect"]
+    assert all(row["n"] == 2 for row in results["summary"])
+    assert (resumed / "table.md").read_text() == markdown(results)
+
+
+def test_a_file_that_is_not_the_pinned_one_is_refused(tmp_path, port, rust_bin):
+    wrong = protocol_file(tmp_path, model_sha="0" * 64)
+    run = crt_eval(wrong, tmp_path / "out", port, str(Path(rust_bin("crt-node")).parent))
+    assert run.returncode == 1
+    assert "crt.model" in run.stderr and "the protocol pins 0000" in run.stderr
