@@ -20,9 +20,9 @@ def make_paired_sets(tmp_path_factory):
     from crt_bridge.data.pairs import build_pairs
     from crt_bridge.data.synthetic import record_synthetic
 
-    def make(specs, *, episodes: int, steps: int, size: int, seed: int = 0):
+    def make(specs, *, episodes: int, steps: int, size: int, seed: int = 0, **scene):
         root = tmp_path_factory.mktemp("pairs")
-        record_synthetic(root / "clean", episodes=episodes, steps=steps, size=size, seed=seed)
+        record_synthetic(root / "clean", episodes=episodes, steps=steps, size=size, seed=seed, **scene)
         sets = []
         for index, spec in enumerate(specs):
             out = root / f"set{index}"

@@ -42,9 +42,16 @@ class TrainError(ValueError):
     """The run cannot start or go on as configured; the message says what to change."""
 
 
+SELECTION_RULES = ("mean", "worst-gain", "action-fidelity")
+
+
 def selection_score(metrics: dict, rule: str) -> float:
-    """What `best.safetensors` maximises: the mean validation PSNR, or the smallest gain over the
-    corrupted input among the corruption types (a model that hurts one corruption scores low)."""
+    """What `best.safetensors` maximises: the mean validation PSNR; the smallest gain over the
+    corrupted input among the corruption types (a model that hurts one corruption scores low); or
+    minus the worst corruption's action fidelity (``metrics["action_fidelity"]``: {corruption:
+    mean |Δa| / mean |a|}, the policy's action moved least where it is moved most)."""
     if rule == "mean":
         return metrics["mean"]["psnr"]
-    return min(v["psnr"] - v["psnr_in"] for k, v in metrics.items() if k != "mean")
+    if rule == "action-fidelity":
+        return -max(v for k, v in metrics["action_fidelity"].items() if k != "clean" and v is not None)
+    return min(v["psnr"] - v["psnr_in"] for k, v in metrics.items() if k not in ("mean", "action_fidelity"))

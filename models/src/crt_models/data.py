@@ -45,6 +45,8 @@ class Pair:
     episode: int
     step: int
     camera: str
+    # The paired set it was read from.
+    root: Path | None = None
 
     @property
     def group(self) -> str:
@@ -69,7 +71,7 @@ def read_pairs(root: str | Path) -> list[Pair]:
             if missing:
                 raise ValueError(f"missing {', '.join(missing)}")
             pairs.append(Pair(root / entry["clean"], root / entry["corrupted"], str(entry["spec"]), str(entry["task"]),
-                              int(entry["episode"]), int(entry["step"]), str(entry["camera"])))
+                              int(entry["episode"]), int(entry["step"]), str(entry["camera"]), root))
         except (ValueError, TypeError) as err:  # json.JSONDecodeError is a ValueError
             raise ValueError(f"{manifest}:{number}: not a pair line ({err})") from err
     if not pairs:

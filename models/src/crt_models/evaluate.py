@@ -23,6 +23,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -83,8 +84,21 @@ class OnnxRestorer:
         return (np.clip(y, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
-def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0, split: str = "val") -> dict:
-    """{corruption: {method: {"psnr", "ssim", "n", "s_per_frame"}}}."""
+CLEAN_ROW = "none (clean frames)"
+
+
+def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0, split: str = "val",
+             probe=None, clean_row: bool = False) -> dict:
+    """{corruption: {method: {"psnr", "ssim", "n", "s_per_frame"[, "action_fidelity"]}}}.
+
+    With ``probe`` (a :class:`crt_models.fidelity.PolicyProbe`), every cell also carries the
+    action fidelity of that method on that corruption. With ``clean_row`` (implied by ``probe``),
+    a row of every method applied to the clean frames themselves: what a restorer costs when there
+    is nothing to restore.
+    """
+    from .data import clean_frame_key
+    from .fidelity import FidelityTally
+
     if split == "all":  # an independent test set, never trained on
         pairs = [pair for d in data for pair in read_pairs(d)]
     else:  # the sides of crt-train's split of these same sets
@@ -93,6 +107,12 @@ def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0
     by_label: dict[str, list] = {}
     for p in pairs:
         by_label.setdefault(p.corruption, []).append(p)
+    if clean_row or probe is not None:
+        # Each clean frame once, whichever set names it; its "corrupted" input is itself.
+        unique = {clean_frame_key(p): p for p in pairs}
+        by_label[CLEAN_ROW] = [replace(p, corrupted=p.clean) for _, p in sorted(unique.items())]
+    tally = FidelityTally()
+    clean_actions: dict[str, np.ndarray] = {}
     results: dict = {}
     for label, pairs in sorted(by_label.items()):
         if limit and len(pairs) > limit:
@@ -101,6 +121,8 @@ def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0
         acc = {name: {"psnr": [], "ssim": [], "t": 0.0} for name in methods}
         for p in pairs:
             clean, corrupted = load_rgb(p.clean), load_rgb(p.corrupted)
+            if probe is not None and clean_frame_key(p) not in clean_actions:
+                clean_actions[clean_frame_key(p)] = probe.action(p, clean)
             for name, fn in methods.items():
                 t0 = time.perf_counter()
                 out = fn(corrupted, clean)
@@ -110,12 +132,29 @@ def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0
                 ps, ss = image_metrics(out, clean)
                 acc[name]["psnr"].append(ps)
                 acc[name]["ssim"].append(ss)
-        results[label] = {
-            name: ({"psnr": float(np.mean(a["psnr"])), "ssim": float(np.mean(a["ssim"])), "n": len(a["psnr"]),
-                    "s_per_frame": a["t"] / len(pairs)} if a["psnr"] else {"n": 0})
-            for name, a in acc.items()
-        }
+                if probe is not None:
+                    tally.add(label, name, probe.action(p, out), clean_actions[clean_frame_key(p)])
+        results[label] = {}
+        for name, a in acc.items():
+            cell = ({"psnr": float(np.mean(a["psnr"])), "ssim": float(np.mean(a["ssim"])), "n": len(a["psnr"]),
+                     "s_per_frame": a["t"] / len(pairs)} if a["psnr"] else {"n": 0})
+            if probe is not None and a["psnr"]:
+                cell["action_fidelity"] = tally.fidelity(label, name)
+            results[label][name] = cell
     return results
+
+
+def fidelity_markdown(results: dict, methods: list[str]) -> str:
+    """The action-fidelity table: mean |Δa| / mean |a| per corruption and method (lower is better)."""
+    rows = ["| corruption | n | " + " | ".join(methods) + " |", "|" + "---|" * (len(methods) + 2)]
+    for label, res in results.items():
+        values = {m: res[m].get("action_fidelity") for m in methods}
+        scored = [v for v in values.values() if v is not None]
+        best = min(scored) if scored else None
+        cells = ["n/a" if v is None else (f"**{v:.3f}**" if v == best else f"{v:.3f}") for v in values.values()]
+        n = max(r.get("n", 0) for r in res.values())
+        rows.append(f"| {label} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
 
 
 def markdown(results: dict, methods: list[str]) -> str:
@@ -143,16 +182,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="the split seed (crt-train's --seed)")
     ap.add_argument("--split", choices=["val", "train", "all"], default="val",
                     help="which side of the seeded split to score; all: every frame (an independent test set)")
+    ap.add_argument("--policy", help="also score action fidelity: a LeRobot policy's path (see crt_models.fidelity)")
+    ap.add_argument("--camera-map", action="append", default=[], metavar="FEATURE=CAMERA",
+                    help="with --policy: which camera feeds which image feature")
+    ap.add_argument("--clean-row", action="store_true", help="also apply every method to the clean frames")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
     methods = {b: BASELINES[b] for b in args.baselines.split(",") if b}
     for spec in args.model:
         name, _, path = spec.partition("=")
         methods[name] = OnnxRestorer(path)
-    results = evaluate(args.data, methods, limit=args.limit, seed=args.seed, split=args.split)
-    table = markdown(results, list(methods))
+    probe = None
+    if args.policy:
+        from .fidelity import PolicyProbe
+
+        camera_map = dict(item.split("=", 1) for item in args.camera_map)
+        probe = PolicyProbe(args.policy, camera_map=camera_map or None)
+    try:
+        results = evaluate(args.data, methods, limit=args.limit, seed=args.seed, split=args.split, probe=probe,
+                           clean_row=args.clean_row)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"crt-eval-restore: {err}", file=sys.stderr)
+        return 2
     print("PSNR (dB) / SSIM per corruption, held-out frames; best PSNR in bold\n")
-    print(table)
+    print(markdown(results, list(methods)))
+    if probe is not None:
+        print(f"\nAction fidelity of {args.policy}: mean |Δa| / mean |a| against the clean frame; lower is better\n")
+        print(fidelity_markdown(results, list(methods)))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"argv": sys.argv[1:] if argv is None else argv, "results": results},

@@ -28,8 +28,8 @@ def ssim_per_image(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 def image_metrics(out: np.ndarray, clean: np.ndarray) -> tuple[float, float]:
     """(PSNR dB, SSIM) of one uint8 [H,W,3] image against its clean frame."""
-    a = torch.from_numpy(np.ascontiguousarray(out)).permute(2, 0, 1)[None].float() / 255
-    b = torch.from_numpy(np.ascontiguousarray(clean)).permute(2, 0, 1)[None].float() / 255
+    a = torch.from_numpy(np.array(out)).permute(2, 0, 1)[None].float() / 255
+    b = torch.from_numpy(np.array(clean)).permute(2, 0, 1)[None].float() / 255
     return psnr(a, b).item(), ssim_per_image(a, b).item()
 
 

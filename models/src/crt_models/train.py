@@ -34,7 +34,7 @@ import torch
 
 from . import discriminator as disc_mod
 from . import generator as gen_mod
-from .config import IDENTITY, TRAIN_PRESETS, TrainConfig, TrainError
+from .config import IDENTITY, SELECTION_RULES, TRAIN_PRESETS, TrainConfig, TrainError
 from .trainer import Trainer, load_data, setup_distributed
 
 
@@ -65,8 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--identity-pairs", action="store_true",
                     help="also train on clean -> clean pairs (each training episode's clean frames once), so a "
                          "mask gate learns to stay shut on frames with nothing to restore")
-    ap.add_argument("--select", choices=["mean", "worst-gain"], default="mean",
-                    help="best.safetensors: highest mean val PSNR, or highest worst per-corruption gain over the input")
+    ap.add_argument("--select", choices=SELECTION_RULES, default="mean",
+                    help="best.safetensors: highest mean val PSNR, highest worst per-corruption gain over the input, "
+                    "or lowest worst per-corruption action fidelity of --policy")
+    ap.add_argument("--policy", help="a LeRobot policy's path: its action fidelity on the validation frames is logged "
+                    "every epoch (and selects with --select action-fidelity)")
+    ap.add_argument("--fidelity-limit", type=int, default=30, help="validation frames per corruption for it")
     ap.add_argument("--amp", choices=["bf16", "none"], default="bf16",
                     help="bf16 autocast (GPU; also faster for ViTs on AMX CPUs) or fp32")
     ap.add_argument("--no-adversarial", action="store_true", help="ablation: L1 + SSIM only")
@@ -95,6 +99,8 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
 def train(argv: list[str] | None = None) -> dict:
     """One run of crt-train (the command line in ``argv``); returns the loss history and the state."""
     args = build_parser().parse_args(argv)
+    if args.select == "action-fidelity" and not args.policy:
+        raise TrainError("--select action-fidelity needs --policy (the policy whose actions it compares)")
     tc = train_config(args)
     if args.threads:
         torch.set_num_threads(args.threads)

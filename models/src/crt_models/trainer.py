@@ -79,6 +79,25 @@ def evaluate(generator: nn.Module, dataset: PairedCrops, device, amp_dtype, limi
     return out
 
 
+class TorchRestorer:
+    """The generator as a restorer of uint8 [H,W,3] frames (edge-padded to its patch multiple)."""
+
+    def __init__(self, generator: nn.Module, device):
+        self.generator, self.device = generator, device
+        self.multiple = generator.cfg.patch
+
+    def __call__(self, corrupted, clean):
+        import numpy as np
+
+        h, w = corrupted.shape[:2]
+        ph, pw = (-h) % self.multiple, (-w) % self.multiple
+        x = np.pad(corrupted, ((0, ph), (0, pw), (0, 0)), mode="edge") if ph or pw else corrupted
+        with torch.no_grad():
+            tensor = torch.from_numpy(np.array(x)).permute(2, 0, 1)[None].float().div(255).to(self.device)
+            y = self.generator(tensor).float().clamp(0, 1)[0].permute(1, 2, 0).cpu().numpy()[:h, :w]
+        return (y * 255 + 0.5).astype(np.uint8)
+
+
 class _CenterCrop:
     """Validation on a center crop (a multiple of the patch) when whole frames are too slow."""
 
@@ -143,6 +162,11 @@ class Trainer:
                       "elapsed_s": 0.0}
         self.bce = nn.BCEWithLogitsLoss()
         self.history: list[dict] = []
+        self.probe = None
+        if args.policy:
+            from .fidelity import PolicyProbe
+
+            self.probe = PolicyProbe(args.policy)
 
     def restore(self) -> None:
         """--init-from (a new run seeded by other weights) or --resume (this run's last checkpoint)."""
@@ -283,6 +307,8 @@ class Trainer:
         state, out = self.state, self.out
         metrics = evaluate(_unwrap(self.generator), self.data.val_set, self.device, self.amp_dtype,
                            self.tc.val_limit)
+        if self.probe is not None and metrics:
+            metrics["action_fidelity"] = self.action_fidelity()
         rec = {"epoch": epoch + 1, "epoch_complete": epoch_done, "step": state["step"],
                "elapsed_min": round((time.monotonic() - self.t_start) / 60, 2),
                "train": {k: round(v, 4) for k, v in running.items()}, "val": metrics}
@@ -290,7 +316,7 @@ class Trainer:
             f.write(json.dumps(rec) + "\n")
         if metrics:
             line = "  ".join(f"{k} {v['psnr']:.2f}dB/{v['ssim']:.3f} (in {v['psnr_in']:.2f})"
-                             for k, v in metrics.items())
+                             for k, v in metrics.items() if k != "action_fidelity")
             print(f"crt-train: epoch {epoch + 1} step {state['step']} val PSNR/SSIM: {line}", flush=True)
             state["best_psnr"] = max(state["best_psnr"], metrics["mean"]["psnr"])
             score = selection_score(metrics, self.args.select)
@@ -301,6 +327,24 @@ class Trainer:
                 self.checkpoint(out / "best.safetensors")
         self.checkpoint(out / "last.safetensors")
         self.t_ckpt = time.monotonic()
+
+    def action_fidelity(self) -> dict[str, float | None]:
+        """The policy's action fidelity through the generator on the validation side of the split,
+        per corruption (and on the clean frames, logged, not selected on)."""
+        from .evaluate import CLEAN_ROW
+        from .evaluate import evaluate as score_restorers
+
+        generator = _unwrap(self.generator)
+        generator.eval()
+        try:
+            results = score_restorers(self.args.data, {"crt": TorchRestorer(generator, self.device)},
+                                      limit=self.args.fidelity_limit, seed=self.args.seed, split="val",
+                                      probe=self.probe)
+        finally:
+            generator.train()
+        fidelity = {label: cells["crt"].get("action_fidelity") for label, cells in results.items()}
+        return {label: value for label, value in fidelity.items() if label != CLEAN_ROW} | {
+            "clean": fidelity.get(CLEAN_ROW)}
 
     def run(self) -> dict:
         self.t_start = time.monotonic() - self.state["elapsed_s"]

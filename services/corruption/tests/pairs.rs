@@ -166,6 +166,11 @@ fn the_manifest_lists_every_image_in_bus_order_with_exactly_the_format_keys() {
         assert!(image != clean_image(&frame), "{} not corrupted", frame.path);
     }
     assert!(!out.join("pairs.jsonl.partial").exists());
+    // The clean set's own description travels along: a paired set stands alone.
+    for name in ["index.jsonl", "meta.json"] {
+        let copied = std::fs::read(out.join("clean").join(name)).unwrap();
+        assert!(copied == std::fs::read(set.join(name)).unwrap(), "{name}");
+    }
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("wrote 12 pairs"), "{stderr}");

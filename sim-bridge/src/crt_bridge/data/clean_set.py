@@ -4,7 +4,8 @@ A clean set is a plain folder::
 
     OUT/meta.json                                  what made it (benchmark, size, cameras, seed, ...)
     OUT/episodes.jsonl                             one line per kept episode (task, episode, steps, success)
-    OUT/index.jsonl                                one line per image: task, episode, step, camera, path, ...
+    OUT/index.jsonl                                one line per image: task, episode, step, camera, path,
+                                                   width, height, seed, and the step's state where known
     OUT/<task>/ep<episode>/<camera>/<step>.png     e.g. metaworld/reach-v3/ep000003/corner2/000012.png
 
 ``index.jsonl`` is what ``crt-corrupt --pairs`` reads to make a paired set (:mod:`crt_bridge.data.pairs`).
@@ -57,6 +58,9 @@ class Episode:
     images: list[dict[str, np.ndarray]]
     success: bool
     info: dict
+    # The simulator's state at each step (what the bus frame carries beside the images), so a
+    # policy can be run on a set's frames offline; None where there is none.
+    states: list[list[float]] | None = None
 
 
 def set_meta(benchmark: str, source: str, tasks: list[str], width: int, height: int, cameras: list[str], seed: int,
@@ -97,6 +101,8 @@ class CleanSetWriter:
                     "height": height,
                     "seed": seed,
                 }
+                if episode.states is not None:
+                    row["state"] = [round(float(v), 7) for v in episode.states[step]]
                 self._index.write(json.dumps(row, sort_keys=True) + "\n")
                 self.images += 1
         summary = {

@@ -23,19 +23,20 @@ log = logging.getLogger("crt-dataset")
 
 
 def expert_episode(sim, expert, episode: int, max_steps: int) -> Episode:
-    """One Meta-World episode under the scripted expert, every observation's images kept."""
+    """One Meta-World episode under the scripted expert, every observation's images and state kept."""
     obs = sim.reset(episode)
-    images = [obs.images]
+    images, states = [obs.images], [list(obs.state)]
     success = False
     for _ in range(max_steps):
         obs = sim.step(expert.action(sim.task, obs.state))
         images.append(obs.images)
+        states.append(list(obs.state))
         if obs.success:
             success = True
             break
         if obs.truncated:
             break
-    return Episode(sim.task, sim.instruction, episode, images, success, {"variation": sim.variation})
+    return Episode(sim.task, sim.instruction, episode, images, success, {"variation": sim.variation}, states)
 
 
 def record_metaworld(
@@ -140,12 +141,14 @@ def record_libero(
                 for _ in range(episodes):
                     obs = sim.reset(episode_id)
                     motion = WorkspaceSweep(seed, episode_id)
-                    images = [obs.images]
+                    images, states = [obs.images], [list(obs.state)]
                     for _ in range(steps):
                         obs = sim.step(motion.action(obs.state))
                         images.append(obs.images)
+                        states.append(list(obs.state))
                     info = {"init_state": sim.init_state_index}
-                    writer.keep(Episode(sim.task, sim.instruction, episode_id, images, obs.success, info), seed, every)
+                    writer.keep(Episode(sim.task, sim.instruction, episode_id, images, obs.success, info, states),
+                                seed, every)
                     episode_id += 1
             finally:
                 sim.close()

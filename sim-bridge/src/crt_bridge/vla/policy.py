@@ -105,18 +105,33 @@ class Actor:
     episode_key: tuple | None = None
     resets: int = 0
 
-    def act(self, frame) -> np.ndarray:
-        import torch
+    def reset(self) -> None:
+        """Forget everything the policy and its processors hold from earlier frames."""
+        self.loaded.policy.reset()
+        for pipeline in (self.loaded.preprocessor, self.loaded.postprocessor):
+            pipeline.reset()
+        self.resets += 1
 
+    def act(self, frame) -> np.ndarray:
+        """The action for a wire frame; the policy is reset at each episode's first frame."""
         key = (frame.task, frame.episode)
         if frame.step == 0 or key != self.episode_key:
-            self.loaded.policy.reset()
-            for pipeline in (self.loaded.preprocessor, self.loaded.postprocessor):
-                pipeline.reset()
+            self.reset()
             self.episode_key = key
-            self.resets += 1
-        observation = self.loaded.feature_map.observation(frame.task, frame_images(frame), list(frame.state),
-                                                          frame.instruction)
+        return self.action(frame.task, frame.instruction, frame_images(frame), list(frame.state))
+
+    def first_action(self, task: str, instruction: str, images: dict[str, np.ndarray], state) -> np.ndarray:
+        """The action a freshly reset policy takes on one frame: an open-loop probe that no
+        earlier frame (an action queue, a temporal ensemble) can colour."""
+        self.reset()
+        self.episode_key = None
+        return self.action(task, instruction, images, state)
+
+    def action(self, task: str, instruction: str, images: dict[str, np.ndarray], state) -> np.ndarray:
+        """One observation through the policy's pre-processor, ``select_action``, post-processor."""
+        import torch
+
+        observation = self.loaded.feature_map.observation(task, images, list(state), instruction)
         observation = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in observation.items()}
         with torch.inference_mode():
             batch = self.loaded.preprocessor(observation)

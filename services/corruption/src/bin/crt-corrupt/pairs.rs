@@ -39,6 +39,9 @@
 //!
 //! ```text
 //! OUT/clean/<path>        the clean image: a hard link, or a copy where linking fails
+//! OUT/clean/index.jsonl   the clean set's own index (and episodes.jsonl, meta.json where it has
+//!                         them), linked the same way: what the set knows of each frame (its
+//!                         state, the episode's instruction) travels with the pairs
 //! OUT/corrupted/<path>    the corrupted image, PNG
 //! OUT/pairs.jsonl         one line per pair, in processing (bus) order
 //! OUT/meta.json           what made the set
@@ -165,6 +168,13 @@ pub fn write_pairs(job: &Job) -> Result<Summary> {
         .with_context(|| format!("cannot write {}", partial.display()))?;
     drop(lines);
 
+    // The clean set's own description travels along, so a paired set stands alone.
+    for name in [clean_set::INDEX, "episodes.jsonl", META] {
+        let source = set.root.join(name);
+        if source.is_file() {
+            link_or_copy(&source, &out.join("clean").join(name))?;
+        }
+    }
     let meta = Meta {
         format: FORMAT,
         clean_set: job.input.display().to_string(),
