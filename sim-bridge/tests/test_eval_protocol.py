@@ -147,3 +147,24 @@ def test_committed_protocol_tables_are_what_their_json_makes():
     for folder in folders:
         results = json.loads((folder / "results.json").read_text())
         assert (folder / "table.md").read_text() == markdown(results), folder
+
+
+def test_the_proxy_study_ranks_cells_and_pairs_them_by_scene():
+    from crt_bridge.eval.proxy import CLEAN_ROW, spearman, study
+
+    assert spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    assert spearman([1, 2, 2, 3], [1, 2, 3, 4]) == pytest.approx(0.9486833)
+    fidelity = {
+        CLEAN_ROW: {"identity": {"action_fidelity": 0.0}, "crt": {"action_fidelity": 0.1}},
+        "gaussian-noise:0.2": {"identity": {"action_fidelity": 0.2}, "crt": {"action_fidelity": 0.3}},
+        "centered-square:0.3": {"identity": {"action_fidelity": 0.7}, "crt": {"action_fidelity": 0.8}},
+    }
+    # Success falls as fidelity rises: scene s succeeds in a cell with rate r when s / 10 < r.
+    rates = {"clean": 0.9, "clean+crt": 0.8, "gaussian-noise:0.2": 0.7, "gaussian-noise:0.2+crt": 0.5,
+             "centered-square": 0.3, "centered-square+crt": 0.2, "centered-square+crt@detect": 0.9}
+    episodes = [{"condition": c, "task": "t", "episode": s, "success": s / 10 < r}
+                for c, r in rates.items() for s in range(10)]
+    result = study(fidelity, episodes, resamples=200)
+    assert result["cells"] == 6 and result["scenes"] == 10, "the gated row has no fidelity: left out"
+    assert result["rho"] == pytest.approx(-1.0)
+    assert result["ci95"][1] <= -0.8
