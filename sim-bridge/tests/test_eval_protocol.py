@@ -168,3 +168,13 @@ def test_the_proxy_study_ranks_cells_and_pairs_them_by_scene():
     assert result["cells"] == 6 and result["scenes"] == 10, "the gated row has no fidelity: left out"
     assert result["rho"] == pytest.approx(-1.0)
     assert result["ci95"][1] <= -0.8
+
+
+def test_the_plot_draws_a_cell_at_100_percent(tmp_path):
+    """At k = n the Wilson bound is 1 - 1e-16: the error bar must not come out negative."""
+    from crt_bridge.eval.report import bar_plot
+
+    summary = summarize(["clean", "clean+crt"], [{"condition": c, "task": "t", "episode": e, "success": True}
+                                                 for c in ("clean", "clean+crt") for e in range(30)])
+    bar_plot({"protocol": {"name": "p"}, "summary": summary}, tmp_path / "t.png")
+    assert (tmp_path / "t.png").stat().st_size > 0

@@ -98,8 +98,10 @@ def bar_plot(results: dict, path: Path) -> None:
             low, high = row["wilson95"]
             axis.bar(x, 100 * rate, width=0.8, color=colours.get(kind, "#999999"),
                      label=kind or "unrestored")
-            axis.errorbar(x, 100 * rate, yerr=[[100 * (rate - low)], [100 * (high - rate)]], color="black",
-                          capsize=3, linewidth=1)
+            # The interval holds the rate up to rounding (the Wilson bound at k = n is 1 - 1e-16).
+            below, above = max(0.0, rate - low), max(0.0, high - rate)
+            axis.errorbar(x, 100 * rate, yerr=[[100 * below], [100 * above]], color="black", capsize=3,
+                          linewidth=1)
             x += 1
         ticks.append((start + x - 1) / 2)
         labels.append(base.replace("horizontal-lines", "lines").replace("gaussian-noise", "noise"))
