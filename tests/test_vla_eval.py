@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from crt_bridge.eval.table import paper_conditions
+from crt_bridge.sim.bridge import WARM_UP_EPISODE
 
 FIXTURE = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures" / "crt-tiny.onnx"
 UPSTREAM = {"robot/cam/raw": ["sim-bridge"], "robot/cam/corrupted": ["sim-bridge", "corrupt-node"],
@@ -40,8 +41,12 @@ def test_crt_eval_runs_every_condition_over_the_bus(tmp_path, port, rust_bin):
     assert "| Meta-World | crt_pixel |" in table and "| Meta-World | crt_pixel + CRT |" in table
     assert (out / "table.png").stat().st_size > 0 and (out / "latency.md").exists()
     # What crt-vla itself received: every frame carries the hops of every node upstream of its key.
-    frames = [json.loads(line) for line in (out / "vla-frames.jsonl").read_text().splitlines()]
-    assert len(frames) == 12 * 3
+    received = [json.loads(line) for line in (out / "vla-frames.jsonl").read_text().splitlines()]
+    # Before each condition a warm-up frame goes round the loop (so no episode loses its first one).
+    warm_up = [frame for frame in received if frame["episode"] == WARM_UP_EPISODE]
+    frames = [frame for frame in received if frame["episode"] != WARM_UP_EPISODE]
+    assert len(frames) == 12 * 3 and len(warm_up) >= 12
+    assert all(frame["hops"] == UPSTREAM[frame["key"]] for frame in warm_up)
     for frame in frames:
         assert frame["hops"] == UPSTREAM[frame["key"]]
     assert {frame["key"] for frame in frames} == set(UPSTREAM)

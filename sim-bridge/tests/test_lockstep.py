@@ -113,3 +113,25 @@ def test_frames_carry_ids_state_instruction_and_hop(gl, port):
     finally:
         sim.close()
         session.close()
+
+
+def test_warm_up_returns_once_a_frame_came_back_and_fails_clearly_when_none_does(gl, port, console_script, spawn):
+    """The warm-up before a condition: frames of a reserved episode until an action comes back."""
+    from crt_bridge.sim.metaworld import MetaWorldSim
+
+    session = open_session(port=port)
+    sim = MetaWorldSim("reach-v3", seed=0, width=32, height=32)
+    try:
+        frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge")
+        actions = LatestSubscriber.actions(session, keys.ACTION)
+        bridge = Bridge(sim, frames, actions, seed=0, config=BridgeConfig())
+        with pytest.raises(TimeoutError, match="no action came back"):
+            bridge.warm_up(patience=1.0, retry_s=0.2)
+        spawn(console_script("crt-expert"), "--zenoh-port", str(port))
+        assert bridge.warm_up(patience=60) >= 1
+        # The next episode is a real one: its first frame is answered, no timeout.
+        result = bridge.run_episode(0)
+        assert result.timeouts == 0 and result.steps > 0
+    finally:
+        sim.close()
+        session.close()

@@ -32,7 +32,6 @@ import logging
 import os
 import signal
 import sys
-import time
 from pathlib import Path
 
 from crt_bridge.bus import DEFAULT_PORT, HopPublisher, LatestSubscriber, keys, now_unix_ns, open_session
@@ -247,7 +246,10 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
                 (args.out / "frames").mkdir(exist_ok=True)
                 grabber = FrameGrabber(session, condition.input_key, 0, args.frames_step,
                                        args.out / "frames" / f"{condition.name.replace(':', '_')}.png")
-            time.sleep(0.5)  # let the re-declared subscriber meet the publishers
+            try:
+                runner.warm_up()
+            except TimeoutError as err:
+                raise EvalError(f"{condition.name}: {err}") from err
             record = runner.run(condition)
             if grabber is not None:
                 grabber.close()

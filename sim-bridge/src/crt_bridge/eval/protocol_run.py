@@ -154,12 +154,19 @@ def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frame
     if not todo:
         return
     graph.configure(condition)
-    time.sleep(0.5)  # let the re-declared subscriber meet the publishers
+
+    def bridge_for(task: str) -> Bridge:
+        if task not in sims:
+            sims[task] = make_simulator(task, seed=protocol.scene_seeds[0], width=protocol.size,
+                                        height=protocol.size, cameras=[protocol.camera])
+        return Bridge(sims[task], frames, actions, protocol.scene_seeds[0], bridge_config)
+
+    try:
+        bridge_for(todo[0].task).warm_up()
+    except TimeoutError as err:
+        raise EvalError(f"{condition.name}: {err}") from err
     for planned in todo:
-        if planned.task not in sims:
-            sims[planned.task] = make_simulator(planned.task, seed=protocol.scene_seeds[0], width=protocol.size,
-                                                height=protocol.size, cameras=[protocol.camera])
-        bridge = Bridge(sims[planned.task], frames, actions, protocol.scene_seeds[0], bridge_config)
+        bridge = bridge_for(planned.task)
         actions.restart()
         started = time.monotonic()
         result = json.loads(bridge.run_episode(planned.episode, (planned.scene.seed, planned.scene.variation))

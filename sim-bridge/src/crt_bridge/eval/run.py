@@ -88,16 +88,24 @@ class ConditionRunner:
         self.on_episode = on_episode or (lambda condition, finished: None)
         self._sims: dict = {}
 
+    def _bridge(self, task: str) -> Bridge:
+        plan = self.episodes
+        if task not in self._sims:
+            self._sims[task] = make_simulator(task, seed=plan.seed, width=plan.size, height=plan.size,
+                                              cameras=plan.cameras)
+        return Bridge(self._sims[task], self.frames, self.actions, plan.seed, plan.bridge)
+
+    def warm_up(self) -> None:
+        """Until a frame has gone round the loop under the condition just configured."""
+        self._bridge(self.episodes.tasks[0]).warm_up()
+
     def run(self, condition: Condition) -> dict:
         """Every episode of ``condition``; returns its record for results.json."""
         plan = self.episodes
         self.actions.restart()
         finished, started = [], time.monotonic()
         for t_index, task in enumerate(plan.tasks):
-            if task not in self._sims:
-                self._sims[task] = make_simulator(task, seed=plan.seed, width=plan.size, height=plan.size,
-                                                  cameras=plan.cameras)
-            bridge = Bridge(self._sims[task], self.frames, self.actions, plan.seed, plan.bridge)
+            bridge = self._bridge(task)
             for e in range(plan.per_task):
                 result = bridge.run_episode(t_index * plan.per_task + e)
                 finished.append(json.loads(result.to_json()))

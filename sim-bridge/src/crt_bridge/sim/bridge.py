@@ -28,6 +28,9 @@ from crt_bridge.sim import Observation, Simulator
 
 log = logging.getLogger(__name__)
 
+# The episode id of warm-up frames: far above any run's episode ids.
+WARM_UP_EPISODE = 2**62
+
 NODE = "sim-bridge"
 
 
@@ -118,6 +121,26 @@ class Bridge:
                 continue
             return vector, stale
         return None, stale
+
+    def warm_up(self, patience: float = 30.0, retry_s: float = 0.5) -> int:
+        """Returns once a frame has gone round the whole loop (this bridge -> every node -> the
+        policy -> this bridge), so every link of the graph is routed: after a reconfiguration, a
+        node's new subscriber may not have met its publisher yet, and a lost first frame would cost
+        the episode a lockstep timeout. Publishes the reset frame of a reserved episode id (never
+        a real one) again every ``retry_s``; returns how many were sent."""
+        obs = self.sim.reset(WARM_UP_EPISODE)
+        deadline = time.monotonic() + patience
+        sent = 0
+        while time.monotonic() < deadline:
+            self._publish(obs, WARM_UP_EPISODE, sent)
+            sent += 1
+            answer_by = min(deadline, time.monotonic() + retry_s)
+            while (remaining := answer_by - time.monotonic()) > 0:
+                received = self.actions.recv(timeout=remaining)
+                if received is not None and received.message.episode == WARM_UP_EPISODE:
+                    return sent
+        raise TimeoutError(f"no action came back for any of {sent} warm-up frames in {patience:.0f} s: "
+                           "a node of the loop is missing or not subscribed")
 
     def run_episode(self, episode: int, scene: tuple[int, int] | None = None) -> EpisodeResult:
         config = self.config
