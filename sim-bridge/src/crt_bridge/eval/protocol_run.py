@@ -109,6 +109,7 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
                  action_timeout_s: float, on_episode: Callable[[str, int], None] = lambda name, n: None) -> dict:
     """Runs every episode of every condition not yet in the log; returns results.json's content."""
     check_pinned_files(protocol)
+    revision = git_revision()  # of the code that runs: taken once, before anything runs
     out.mkdir(parents=True, exist_ok=True)
     episode_log = EpisodeLog(out / LOG, protocol)
     conditions = protocol.conditions()
@@ -139,13 +140,13 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
             for condition in gated:
                 _run_condition(condition, protocol, graph, frames, actions, sims, bridge_config, episode_log,
                                on_episode)
-                write_outputs(protocol, conditions, episode_log.records, nodes, out)
+                write_outputs(protocol, conditions, episode_log.records, nodes, out, revision)
     finally:
         for sim in sims.values():
             sim.close()
         graph.stop()
         session.close()
-    return write_outputs(protocol, conditions, episode_log.records, nodes, out)
+    return write_outputs(protocol, conditions, episode_log.records, nodes, out, revision)
 
 
 def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frames, actions: RecordingActions,
@@ -190,7 +191,7 @@ def _record(protocol: Protocol, condition: Condition, planned: PlannedEpisode, r
 
 
 def write_outputs(protocol: Protocol, conditions: list[Condition], records: list[dict], nodes: dict,
-                  out: Path) -> dict:
+                  out: Path, revision: str) -> dict:
     """results.json from the log, then table.md and table.png from results.json."""
     names = [c.name for c in conditions]
     wall = {name: sum(r["wall_s"] for r in records if r["condition"] == name) for name in names}
@@ -198,7 +199,7 @@ def write_outputs(protocol: Protocol, conditions: list[Condition], records: list
     results = {
         "protocol": protocol.source | {"name": protocol.name, "tasks": protocol.tasks},
         "protocol_sha256": protocol.sha256,
-        "git_revision": git_revision(),
+        "git_revision": revision,
         "nodes": nodes,
         "episodes": len(records),
         "timeouts": sum(r["timeouts"] for r in records),
