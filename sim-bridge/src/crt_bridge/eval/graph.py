@@ -71,6 +71,18 @@ def wait_for(session, node: str, process: subprocess.Popen, timeout: float) -> N
     raise EvalError(f"{node} did not answer on {keys.health(node)} within {timeout:.0f} s")
 
 
+def terminate(process: subprocess.Popen) -> None:
+    """SIGTERM (the nodes stop cleanly on it), SIGKILL after 10 s."""
+    if process.poll() is not None:
+        return
+    process.terminate()
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait(timeout=5)
+
+
 def component(health: NodeHealth, role: str):
     for part in health.components:
         if part.role == role:
@@ -151,12 +163,7 @@ class Graph:
                             f"to gate {plan.gate!r}: stop it or run on another --zenoh-port")
         for entry in own:
             name, process = entry
-            process.terminate()
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait(timeout=5)
+            terminate(process)
             self.started.remove(entry)
             log.info("stopped %s (exit %s) for a crt-node with gate %s", name, process.returncode, plan.gate)
         self.plan = plan
@@ -225,11 +232,5 @@ class Graph:
 
     def stop(self) -> None:
         for name, process in reversed(self.started):
-            if process.poll() is None:
-                process.terminate()
-                try:
-                    process.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    process.kill()
-                    process.wait(timeout=5)
+            terminate(process)
             log.info("stopped %s (exit %s)", name, process.returncode)
