@@ -99,3 +99,21 @@ def test_a_file_that_is_not_the_pinned_one_is_refused(tmp_path, port, rust_bin):
     run = crt_eval(wrong, tmp_path / "out", port, str(Path(rust_bin("crt-node")).parent))
     assert run.returncode == 1
     assert "crt.model" in run.stderr and "the protocol pins 0000" in run.stderr
+
+
+def test_a_running_node_that_runs_another_model_is_refused(tmp_path, port, rust_bin, spawn):
+    """A crt-node already on the bus decides what +crt means: one with another model is refused."""
+    from crt_bridge.bus import open_session
+    from crt_bridge.bus.health import read_health
+
+    protocol = protocol_file(tmp_path)
+    spawn(rust_bin("crt-node"), "--model", str(FIXTURES / "identity-dynamic.onnx"), "--zenoh-port", str(port))
+    session = open_session(port=port)
+    try:
+        assert read_health(session, "crt-node", patience=30).components[0].id == "identity"
+    finally:
+        session.close()
+    run = crt_eval(protocol, tmp_path / "out", port, str(Path(rust_bin("crt-node")).parent))
+    assert run.returncode == 1, run.stderr[-2000:]
+    assert "the running crt-node is not the one asked for" in run.stderr
+    assert "identity-dynamic.onnx" in run.stderr and "sha256 differs" in run.stderr
