@@ -62,6 +62,14 @@ def _telea(corrupted, clean):
 BASELINES = {"identity": lambda c, _: c, "median": _median3, "median5": _median5, "nlm": _nlm, "telea": _telea}
 
 
+def pad_to_multiple(image: np.ndarray, multiple: int) -> np.ndarray:
+    """A uint8 [H,W,3] frame edge-padded at the bottom and right to sides that are multiples of
+    ``multiple`` (what a patch model can take); the caller crops the output back to H, W."""
+    h, w = image.shape[:2]
+    ph, pw = (-h) % multiple, (-w) % multiple
+    return np.pad(image, ((0, ph), (0, pw), (0, 0)), mode="edge") if ph or pw else image
+
+
 class OnnxRestorer:
     def __init__(self, path: str):
         import onnxruntime as ort
@@ -76,9 +84,7 @@ class OnnxRestorer:
 
     def __call__(self, corrupted: np.ndarray, clean) -> np.ndarray:
         h, w = corrupted.shape[:2]
-        m = self.multiple
-        ph, pw = (-h) % m, (-w) % m
-        x = np.pad(corrupted, ((0, ph), (0, pw), (0, 0)), mode="edge") if ph or pw else corrupted
+        x = pad_to_multiple(corrupted, self.multiple)
         x = x.astype(np.float32).transpose(2, 0, 1)[None] / 255.0
         y = self.sess.run(["restored"], {"image": x})[0][0].transpose(1, 2, 0)[:h, :w]
         return (np.clip(y, 0, 1) * 255 + 0.5).astype(np.uint8)

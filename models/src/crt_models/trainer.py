@@ -89,9 +89,10 @@ class TorchRestorer:
     def __call__(self, corrupted, clean):
         import numpy as np
 
+        from .evaluate import pad_to_multiple
+
         h, w = corrupted.shape[:2]
-        ph, pw = (-h) % self.multiple, (-w) % self.multiple
-        x = np.pad(corrupted, ((0, ph), (0, pw), (0, 0)), mode="edge") if ph or pw else corrupted
+        x = pad_to_multiple(corrupted, self.multiple)
         with torch.no_grad():
             tensor = torch.from_numpy(np.array(x)).permute(2, 0, 1)[None].float().div(255).to(self.device)
             y = self.generator(tensor).float().clamp(0, 1)[0].permute(1, 2, 0).cpu().numpy()[:h, :w]
