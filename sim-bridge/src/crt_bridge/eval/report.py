@@ -59,9 +59,11 @@ def markdown(results: dict) -> str:
         f"{protocol['size']}² `{protocol.get('camera', 'corner2')}`. Protocol sha256 "
         f"`{results['protocol_sha256'][:16]}`, git `{results['git_revision']}`.",
         "",
-        "| condition | k/n | SR % | 95 % CI | SR / SR(clean) | vs unrestored: gained / lost | McNemar p |",
-        "|---|---:|---:|---|---:|---|---:|",
+        "| condition | k/n | SR % | 95 % CI | SR / SR(clean) | vs unrestored: gained / lost | McNemar p "
+        "| episodes/min |",
+        "|---|---:|---:|---|---:|---|---:|---:|",
     ]
+    throughput = results.get("episodes_per_minute", {})
     for row in results["summary"]:
         low, high = row["wilson95"]
         ratio = "--" if row["ratio_to_clean"] is None else f"{row['ratio_to_clean']:.2f}"
@@ -69,10 +71,14 @@ def markdown(results: dict) -> str:
         if "vs" in row:
             vs = f"+{row['vs']['gained']} / -{row['vs']['lost']} (of {row['vs']['n']})"
             p = f"{row['vs']['mcnemar_p']:.3g}" + (" **significant**" if row["vs"]["significant"] else "")
+        rate = throughput.get(row["name"])
         lines.append(f"| {row['name']} | {row['k']}/{row['n']} | {_percent(row['success_rate'])} | "
-                     f"{100 * low:.1f}-{100 * high:.1f} | {ratio} | {vs} | {p} |")
+                     f"{100 * low:.1f}-{100 * high:.1f} | {ratio} | {vs} | {p} | "
+                     f"{'--' if rate is None else f'{rate:.1f}'} |")
     lines += ["", f"Significant: exact two-sided McNemar p < {ALPHA}, paired by scene. Timeouts: "
-              f"{results['timeouts']} lockstep timeouts in {results['episodes']} episodes."]
+              f"{results['timeouts']} lockstep timeouts in {results['episodes']} episodes. Episodes/min: one "
+              "condition's episodes over their wall time (simulation, bus, restoration and policy; this "
+              "machine's 2 cores)."]
     return "\n".join(lines) + "\n"
 
 
