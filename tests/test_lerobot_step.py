@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -215,6 +217,39 @@ def test_insert_load_act_remove_round_trip(inserted, tmp_path):
         cli.insert(str(inserted), tmp_path / "twice", model=MODEL)
     with pytest.raises(cli.InsertError, match="no CrtRestoreStep"):
         cli.remove(removed)
+
+
+LEROBOT_ONLY = """
+import sys, numpy as np, torch
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+from lerobot.utils.import_utils import register_third_party_plugins
+register_third_party_plugins()  # what lerobot-eval does first: imports lerobot_policy_crt
+path = sys.argv[1]
+config = PreTrainedConfig.from_pretrained(path)
+policy = get_policy_class(config.type).from_pretrained(path, config=config)
+pre, post = make_pre_post_processors(config, pretrained_path=path)
+image = torch.from_numpy(np.load(sys.argv[2])).permute(2, 0, 1).float() / 255.0
+batch = pre({"observation.images.corner2": image, "observation.state": torch.tensor([0.0, 0.6, 0.2, 0.5])})
+with torch.inference_mode():
+    action = post(policy.select_action(batch))
+print(type(pre.steps[2]).__module__, batch["crt_restoration"]["images"][0]["status"], action.flatten().tolist())
+"""
+
+
+def test_lerobot_alone_loads_the_inserted_policy(inserted, tmp_path):
+    """A fresh interpreter that imports only LeRobot, as lerobot-eval does: the plugin distribution
+    registers crt_pixel, the class-path entry brings in CrtRestoreStep, and it acts like we do."""
+    frame = meta_world_frames(1)[0]
+    np.save(tmp_path / "frame.npy", frame)
+    done = subprocess.run([sys.executable, "-c", LEROBOT_ONLY, str(inserted), str(tmp_path / "frame.npy")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    module, status, action = done.stdout.strip().splitlines()[-1].split(" ", 2)
+    assert (module, status) == ("crt_bridge.restore.step", "RESTORED")
+    ours = Actor(load_policy(str(inserted))).first_action("metaworld/button-press-topdown-v3", "",
+                                                          {"corner2": frame}, [0.0, 0.6, 0.2, 0.5])
+    np.testing.assert_allclose(json.loads(action), ours, atol=1e-6)
 
 
 def test_the_saved_pipeline_holds_no_pickle(inserted):

@@ -1,0 +1,84 @@
+"""Two ``crt-eval`` runs of the same scenes, paired episode by episode: does a second way of running
+a condition give the same outcomes, and at what cost per step?
+
+    python -m crt_bridge.eval.compare RUN_A RUN_B [--pair A_CONDITION=B_CONDITION ...]
+
+Without ``--pair``, every ``X+crt`` condition of A is paired with ``X`` of B: the shape of the
+in-process comparison (A restores on the bus through crt-node, B runs the corrupted frames into a
+policy that carries ``CrtRestoreStep``; see ``results/lerobot-step/``). Prints markdown: per pair
+``k/n`` for both with Wilson intervals, how many episodes agree, the exact McNemar p of the
+disagreements, the steps each episode took, and the sim-to-action loop latency of both runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from crt_bridge.eval.stats import paired, wilson
+
+
+def _conditions(run: Path) -> dict[str, dict]:
+    return {c["name"]: c for c in json.loads((run / "results.json").read_text())["conditions"]}
+
+
+def _outcomes(condition: dict) -> dict[tuple, dict]:
+    return {(e["task"], e["episode"]): e for e in condition["episodes"]}
+
+
+def _loop(condition: dict) -> dict:
+    return next((row for row in condition["latency"] if row["segment"] == "loop"), {})
+
+
+def default_pairs(a: dict[str, dict], b: dict[str, dict]) -> list[tuple[str, str]]:
+    return [(name, name.removesuffix("+crt")) for name in a if name.endswith("+crt") and name.removesuffix("+crt") in b]
+
+
+def compare(run_a: Path, run_b: Path, pairs: list[tuple[str, str]] | None = None) -> str:
+    a, b = _conditions(run_a), _conditions(run_b)
+    pairs = pairs or default_pairs(a, b)
+    if not pairs:
+        raise SystemExit(f"no conditions to pair between {run_a} ({sorted(a)}) and {run_b} ({sorted(b)})")
+    lines = [f"# {run_a.name} against {run_b.name}, paired by scene", "",
+             f"| {run_a.name} | {run_b.name} | k/n {run_a.name} | k/n {run_b.name} | same outcome | "
+             "same steps | McNemar p | loop p50 / p99 ms | steps/s |",
+             "|---|---|---:|---:|---:|---:|---:|---|---|"]
+    for name_a, name_b in pairs:
+        ea, eb = _outcomes(a[name_a]), _outcomes(b[name_b])
+        common = sorted(set(ea) & set(eb))
+        if len(common) != len(ea) or len(common) != len(eb):
+            raise SystemExit(f"{name_a} and {name_b} did not run the same episodes")
+        test = paired({k: ea[k]["success"] for k in common}, {k: eb[k]["success"] for k in common})
+        same = sum(ea[k]["success"] == eb[k]["success"] for k in common)
+        same_steps = sum(ea[k]["steps"] == eb[k]["steps"] for k in common)
+        cells = []
+        for episodes in (ea, eb):
+            k = sum(episodes[key]["success"] for key in common)
+            low, high = wilson(k, len(common))
+            cells.append(f"{k}/{len(common)} ({100 * low:.0f}-{100 * high:.0f} %)")
+        loops = [_loop(a[name_a]), _loop(b[name_b])]
+        latency = " vs ".join(f"{row.get('p50_ms', float('nan')):.1f} / {row.get('p99_ms', float('nan')):.1f}"
+                              for row in loops)
+        rate = " vs ".join(f"{c['steps_per_s']:.1f}" for c in (a[name_a], b[name_b]))
+        lines.append(f"| {name_a} | {name_b} | {cells[0]} | {cells[1]} | {same}/{len(common)} | "
+                     f"{same_steps}/{len(common)} | {test.p:.3g} | {latency} | {rate} |")
+    lines += ["", "Loop: from the simulator publishing a step's frame to its action arriving back (crt-eval's "
+              "`loop` segment); steps/s: a condition's steps over its wall time. Both runs on this machine, one "
+              "after the other."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m crt_bridge.eval.compare", description=__doc__.split("\n\n")[0])
+    p.add_argument("run_a", type=Path)
+    p.add_argument("run_b", type=Path)
+    p.add_argument("--pair", action="append", default=[], metavar="A_CONDITION=B_CONDITION")
+    args = p.parse_args(argv)
+    pairs = [tuple(item.split("=", 1)) for item in args.pair] or None
+    print(compare(args.run_a, args.run_b, pairs), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
