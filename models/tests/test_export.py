@@ -1,5 +1,6 @@
 """ONNX export: interface, metadata, and parity with PyTorch in onnxruntime."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -76,3 +77,41 @@ def test_parity_on_frames(tmp_path, dynamic_hw, mask_gate):
     assert diff < TOLERANCE
     if dynamic_hw:
         assert parity(model, out, _frames(1, 32, 64)) < TOLERANCE
+
+
+def test_default_export_fuses_attention_into_one_node(tmp_path):
+    """Opset 23: scaled_dot_product_attention is one ONNX Attention node, not MatMul/Softmax."""
+    import onnx
+
+    from crt_models.export import OPSET
+    from crt_models.generator import CRTGenerator, get_config
+
+    assert OPSET >= 23
+    model = CRTGenerator(get_config("tiny"))
+    out = tmp_path / "fused.onnx"
+    export_onnx(model, out, size=32, dynamic_hw=True, metadata={})
+    ops = {node.op_type for node in onnx.load(str(out)).graph.node}
+    assert "Attention" in ops and "Softmax" not in ops, sorted(ops)
+    assert parity(model, out, _frames(2, 32, 32)) < TOLERANCE
+
+
+def test_int8_twin_keeps_the_interface_and_says_what_it_cost(tmp_path):
+    from crt_models.quantize import quantize_int8
+
+    out = tmp_path / "tiny-int8.onnx"
+    data = str(REPO / "models/tests/frames/metaworld")
+    deltas = quantize_int8(FIXTURE, out, data=[data])
+    meta = read_onnx_metadata(out)
+    assert json.loads(meta["crt.int8_psnr_delta_db"]) == deltas
+    assert set(deltas) == {"centered-square", "gaussian-noise:0.2", "horizontal-lines:0.2", "horizontal-lines:0.5",
+                           "water-drops"}
+    assert meta["crt.weights_sha256"] == read_onnx_metadata(FIXTURE)["crt.weights_sha256"]  # provenance kept
+    assert "MatMul" in meta["crt.int8"] and data in meta["crt.int8_eval_data"]
+    assert out.stat().st_size < FIXTURE.stat().st_size
+    fp32 = ort.InferenceSession(str(FIXTURE), providers=["CPUExecutionProvider"])
+    int8 = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    (inp,), outs = int8.get_inputs(), int8.get_outputs()
+    assert (inp.name, inp.shape) == ("image", ["N", 3, "H", "W"]) and [o.name for o in outs] == ["restored"]
+    x = _frames(2, 40, 48).numpy()
+    a, b = fp32.run(["restored"], {"image": x})[0], int8.run(["restored"], {"image": x})[0]
+    assert 0 < np.abs(a - b).max() < 0.05  # quantised (not a copy), and close

@@ -31,7 +31,9 @@ from .generator import PRESETS, CRTGenerator, count_parameters, get_config
 
 INPUT_NAME = "image"
 OUTPUT_NAME = "restored"
-OPSET = 18
+# 23: scaled_dot_product_attention exports as one fused ONNX Attention node (ONNX Runtime >= 1.22
+# runs it on the CPU), where 18 decomposes it into MatMul/Softmax.
+OPSET = 23
 
 
 def git_revision() -> str:
@@ -142,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tolerance", type=float, default=1e-4, help="max abs diff ONNX vs PyTorch (fail above)")
     ap.add_argument("--training-data", default=None, help="override the training-data note")
     ap.add_argument("--opset", type=int, default=OPSET)
+    ap.add_argument("--int8", action="store_true",
+                    help="also write its int8 twin OUT-int8.onnx (see crt-quantize), measured on --int8-data")
+    ap.add_argument("--int8-data", action="append", help="with --int8: a paired set to measure it on (repeatable)")
     ap.add_argument("--window", type=int, default=None,
                     help="restore in independent WxW tiles (H, W must be multiples of it); default: whole frame")
     return ap
@@ -212,6 +217,13 @@ def main(argv: list[str] | None = None) -> int:
     if diff > args.tolerance:
         print("crt-export: parity check FAILED", file=sys.stderr)
         return 1
+    if args.int8:
+        from .quantize import quantize_int8
+
+        twin = Path(args.out).with_name(Path(args.out).stem + "-int8.onnx")
+        deltas = quantize_int8(args.out, twin, data=args.int8_data)
+        print(f"crt-export: wrote {twin} (int8; PSNR int8 - fp32: "
+              f"{', '.join(f'{k} {v:+.3f} dB' for k, v in sorted(deltas.items())) or 'not measured'})")
     return 0
 
 
