@@ -5,6 +5,7 @@ corruption of the test sets in models/README.md, frames no model here was traine
 sets are scored in models/README.md; this keeps a regressed model from being shipped.
 """
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -17,9 +18,10 @@ MODELS = Path(__file__).resolve().parents[1]
 FIVE = {"centered-square", "gaussian-noise:0.2", "horizontal-lines:0.2", "horizontal-lines:0.5", "water-drops"}
 
 
-@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
+@pytest.mark.parametrize("benchmark", ["metaworld", "libero", "metaworld-int8", "libero-int8"])
 def test_shipped_crt_beats_the_corrupted_input_on_all_five(benchmark):
     model = MODELS / f"{benchmark}.onnx"
+    benchmark = benchmark.removesuffix("-int8")
     results = evaluate([str(Path(__file__).parent / "frames" / benchmark)],
                        {"identity": BASELINES["identity"], "crt": OnnxRestorer(str(model))}, limit=None, split="all")
     assert set(results) == FIVE
@@ -37,6 +39,16 @@ def test_shipped_crt_metadata_says_what_it_is(benchmark):
     assert meta["crt.dynamic_hw"] == "true" and meta["crt.hw_multiple_of"] == "8"
     assert set(meta["crt.corruptions_seen"].split(",")) == FIVE
     assert ("LIBERO" if benchmark == "libero" else "Meta-World") in meta["crt.training_data"]
+
+
+@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
+def test_int8_twins_say_what_they_cost_and_cost_at_most_a_tenth_of_a_db(benchmark):
+    meta = {p.key: p.value for p in onnx.load(str(MODELS / f"{benchmark}-int8.onnx")).metadata_props}
+    fp32 = {p.key: p.value for p in onnx.load(str(MODELS / f"{benchmark}.onnx")).metadata_props}
+    assert meta["crt.weights_sha256"] == fp32["crt.weights_sha256"]
+    assert hashlib.sha256((MODELS / f"{benchmark}.onnx").read_bytes()).hexdigest() in meta["crt.int8"]
+    deltas = json.loads(meta["crt.int8_psnr_delta_db"])
+    assert set(deltas) == FIVE and all(delta >= -0.1 for delta in deltas.values()), deltas
 
 
 @pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
