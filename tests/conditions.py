@@ -24,6 +24,17 @@ def until(condition: Callable[[], object], awaited: str, patience: float, seen: 
     return result
 
 
+def holds_within(condition: Callable[[], object], seconds: float) -> bool:
+    """Whether ``condition`` holds within ``seconds``: the patience of one try of a retried step
+    (a frame that may meet a route not yet made is sent again), not a failure."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def health(session, node: str = "crt-node", patience: float = 20.0) -> NodeHealth:
     """The node's health report (``crt.v1.NodeHealth`` on ``robot/health/<node>``)."""
     return read_health(session, node, patience=patience)

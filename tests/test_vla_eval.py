@@ -32,16 +32,21 @@ def test_crt_eval_runs_every_condition_over_the_bus(tmp_path, port, rust_bin):
     results = json.loads((out / "results.json").read_text())
     names = [c["name"] for c in results["conditions"]]
     assert names == [c.name for c in paper_conditions()]
+    # crt-vla's restorer losses and returns, per episode and in all (crt-node never died here).
+    assert {"restorer_losses", "restorer_returns", "unrestored_steps"} <= set(results)
     for condition in results["conditions"]:
         assert condition["episodes_run"] == 1 and condition["steps"] == 3
         assert condition["timeouts"] == 0, condition["name"]
+        assert all(episode["restorer_losses"] >= 0 for episode in condition["episodes"])
         chain = ">".join(UPSTREAM[condition["input_key"]] + ["crt-vla"])
         assert condition["hop_chains"] == {chain: 3}, condition["name"]
     table = (out / "table.md").read_text()
     assert "| Meta-World | crt_pixel |" in table and "| Meta-World | crt_pixel + CRT |" in table
     assert (out / "table.png").stat().st_size > 0 and (out / "latency.md").exists()
     # What crt-vla itself received: every frame carries the hops of every node upstream of its key.
-    received = [json.loads(line) for line in (out / "vla-frames.jsonl").read_text().splitlines()]
+    # (Lines with an "event" are crt-vla's restorer losses and returns, not frames.)
+    received = [frame for frame in map(json.loads, (out / "vla-frames.jsonl").read_text().splitlines())
+                if "event" not in frame]
     # Before each condition a warm-up frame goes round the loop (so no episode loses its first one).
     warm_up = [frame for frame in received if frame["episode"] == WARM_UP_EPISODE]
     frames = [frame for frame in received if frame["episode"] != WARM_UP_EPISODE]

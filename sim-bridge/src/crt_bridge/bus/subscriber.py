@@ -1,7 +1,9 @@
 """A latest-only subscriber (sensor-data semantics); mirrors ``crt_bus::subscriber``.
 
 It keeps only the newest undelivered payload, counts what it replaced as dropped, and counts and
-logs payloads that fail validation.
+logs payloads that fail validation. Several subscribers may share one condition (``ready``), so that
+one consumer can wait for the first payload on any of their keys (crt-vla waits on restored and
+corrupted frames at once); the Rust twin has no such consumer yet and no such option.
 """
 
 from __future__ import annotations
@@ -51,18 +53,20 @@ class LatestSubscriber(Generic[T]):
         key: str,
         decode: Callable[[bytes, Limits], T],
         limits: Limits = DEFAULT_LIMITS,
+        ready: threading.Condition | None = None,
     ):
         self.key = key
         self.stats = SubscriberStats()
         self._decode = decode
         self._limits = limits
         self._pending: tuple[bytes, int] | None = None
-        self._ready = threading.Condition()
+        self._ready = ready if ready is not None else threading.Condition()
         self._subscriber = session.declare_subscriber(key, self._on_sample)
 
     @classmethod
-    def frames(cls, session: zenoh.Session, key: str, limits: Limits = DEFAULT_LIMITS) -> LatestSubscriber[Frame]:
-        return cls(session, key, decode_frame, limits)
+    def frames(cls, session: zenoh.Session, key: str, limits: Limits = DEFAULT_LIMITS,
+               ready: threading.Condition | None = None) -> LatestSubscriber[Frame]:
+        return cls(session, key, decode_frame, limits, ready)
 
     @classmethod
     def actions(cls, session: zenoh.Session, key: str, limits: Limits = DEFAULT_LIMITS) -> LatestSubscriber[Action]:
@@ -76,6 +80,11 @@ class LatestSubscriber(Generic[T]):
                 self.stats.dropped += 1
             self._pending = pending
             self._ready.notify()
+
+    @property
+    def waiting(self) -> bool:
+        """A payload is in the slot. Read under the shared ``ready`` condition to wait on it."""
+        return self._pending is not None
 
     def recv(self, timeout: float | None = None) -> Received[T] | None:
         """The next payload that validates, or None after ``timeout`` seconds. Rejected payloads

@@ -39,6 +39,7 @@ from crt_bridge.bus.hops import HopLatencies
 from crt_bridge.bus.hops import markdown as latency_markdown
 from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
 from crt_bridge.eval.outputs import merge, write_outputs
+from crt_bridge.eval.restorer import RestorerTally, totals
 from crt_bridge.eval.run import ConditionRunner, Episodes, FrameGrabber, RecordingActions
 from crt_bridge.eval.table import Condition, paper_conditions, success_rate
 from crt_bridge.logs import setup_logging
@@ -234,7 +235,7 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
 
         episodes = Episodes(tasks=tasks, per_task=args.episodes, seed=args.seed, size=args.size, cameras=args.camera,
                             bridge=BridgeConfig(action_timeout_s=args.action_timeout_s, max_steps=args.max_steps))
-        runner = ConditionRunner(frames, actions, episodes, on_episode)
+        runner = ConditionRunner(frames, actions, episodes, on_episode, RestorerTally(session))
         for condition in conditions:
             if condition.name in done:
                 results["conditions"].append(done[condition.name])
@@ -255,6 +256,7 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
                 grabber.close()
             total_latency.absorb(actions.latencies)
             results["conditions"].append(record)
+            results.update(totals(results["conditions"]))
             write_outputs(args.out, results, total_latency, benchmark, args.label, args.gated_from)
         bar.close()
     finally:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from crt_bridge.bus.hops import HopLatencies, write_report
 from crt_bridge.eval.graph import EvalError
+from crt_bridge.eval.restorer import totals
 from crt_bridge.eval.table import bar_plot, markdown_table, success_rate
 
 
@@ -73,8 +74,9 @@ def merge(folders: list[Path], out: Path, label: str, gated_from: Path | None = 
             "per_task": {k: v for p in parts for k, v in p["per_task"].items()}, "episodes_run": len(episodes),
             "timeouts": sum(p["timeouts"] for p in parts), "steps": steps, "wall_s": wall,
             "steps_per_s": steps / wall if wall else 0.0, "hop_chains": dict(chains),
-            "latency": [row for p in parts for row in p["latency"]],
+            "latency": [row for p in parts for row in p["latency"]], **totals(parts),
         })
+    merged.update(totals(merged["conditions"]))
     out.mkdir(parents=True, exist_ok=True)
     benchmark = "LIBERO-10" if merged["tasks"][0].startswith("libero_10/") else "Meta-World"
     table = write_outputs(out, merged, HopLatencies(), benchmark, label, gated_from)

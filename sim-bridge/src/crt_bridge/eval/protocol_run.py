@@ -28,6 +28,7 @@ from crt_bridge.bus.health import directory_sha256, file_sha256
 from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
 from crt_bridge.eval.protocol import REPO, PlannedEpisode, Protocol
 from crt_bridge.eval.report import bar_plot, markdown, summarize
+from crt_bridge.eval.restorer import RestorerTally, totals
 from crt_bridge.eval.run import RecordingActions
 from crt_bridge.eval.table import Condition
 from crt_bridge.sim import make_simulator
@@ -126,6 +127,7 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
         graph.ensure()
         frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge")
         actions = RecordingActions(LatestSubscriber.actions(session, keys.ACTION))
+        restorer = RestorerTally(session)
         if not frames.wait_for_subscriber(30):
             raise EvalError("nobody subscribes robot/cam/raw (corrupt-node?)")
         bridge_config = BridgeConfig(action_timeout_s=action_timeout_s, max_steps=protocol.max_steps)
@@ -138,8 +140,8 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
                 graph.restart_crt_node(dataclasses.replace(graph.plan, gate=gate))
             nodes[gate] = graph.identities()
             for condition in gated:
-                _run_condition(condition, protocol, graph, frames, actions, sims, bridge_config, episode_log,
-                               on_episode)
+                _run_condition(condition, protocol, graph, frames, actions, restorer, sims, bridge_config,
+                               episode_log, on_episode)
                 write_outputs(protocol, conditions, episode_log.records, nodes, out, revision)
     finally:
         for sim in sims.values():
@@ -150,7 +152,8 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
 
 
 def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frames, actions: RecordingActions,
-                   sims: dict, bridge_config: BridgeConfig, episode_log: EpisodeLog, on_episode) -> None:
+                   restorer: RestorerTally, sims: dict, bridge_config: BridgeConfig, episode_log: EpisodeLog,
+                   on_episode) -> None:
     todo = [e for e in protocol.episodes() if not episode_log.done(condition.name, e.task, e.episode)]
     if not todo:
         return
@@ -166,14 +169,15 @@ def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frame
         bridge_for(todo[0].task).warm_up()
     except TimeoutError as err:
         raise EvalError(f"{condition.name}: {err}") from err
+    restorer.start()
     for planned in todo:
         bridge = bridge_for(planned.task)
         actions.restart()
         started = time.monotonic()
         result = json.loads(bridge.run_episode(planned.episode, (planned.scene.seed, planned.scene.variation))
                             .to_json())
-        episode_log.append(_record(protocol, condition, planned, result, bridge.initial_info, actions,
-                                   time.monotonic() - started))
+        record = _record(protocol, condition, planned, result, bridge.initial_info, actions, time.monotonic() - started)
+        episode_log.append(record | restorer.episode())
         on_episode(condition.name, len(episode_log.records))
 
 
@@ -203,6 +207,7 @@ def write_outputs(protocol: Protocol, conditions: list[Condition], records: list
         "nodes": nodes,
         "episodes": len(records),
         "timeouts": sum(r["timeouts"] for r in records),
+        **totals(records),
         "episodes_per_minute": {name: round(60 * count[name] / wall[name], 2) if wall[name] else None
                                 for name in names},
         "summary": summarize(names, records),

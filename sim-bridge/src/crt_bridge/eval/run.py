@@ -17,6 +17,7 @@ from crt_bridge.bus import LatestSubscriber
 from crt_bridge.bus.frames import frame_images
 from crt_bridge.bus.hops import HopLatencies
 from crt_bridge.bus.validate import DEFAULT_LIMITS, Rejection, decode_frame
+from crt_bridge.eval.restorer import RestorerTally, totals
 from crt_bridge.eval.table import Condition, success_rate
 from crt_bridge.sim import make_simulator
 from crt_bridge.sim.bridge import Bridge, BridgeConfig
@@ -81,11 +82,14 @@ class Episodes:
 class ConditionRunner:
     """Runs the episodes of one condition after another; the simulators stay open across them."""
 
-    def __init__(self, frames, actions: RecordingActions, episodes: Episodes, on_episode=None):
+    def __init__(self, frames, actions: RecordingActions, episodes: Episodes, on_episode=None,
+                 restorer: RestorerTally | None = None):
         self.frames = frames
         self.actions = actions
         self.episodes = episodes
         self.on_episode = on_episode or (lambda condition, finished: None)
+        # crt-vla's restorer losses and returns, per episode (none recorded without it).
+        self.restorer = restorer
         self._sims: dict = {}
 
     def _bridge(self, task: str) -> Bridge:
@@ -104,11 +108,15 @@ class ConditionRunner:
         plan = self.episodes
         self.actions.restart()
         finished, started = [], time.monotonic()
+        if self.restorer is not None:
+            self.restorer.start()
         for t_index, task in enumerate(plan.tasks):
             bridge = self._bridge(task)
             for e in range(plan.per_task):
-                result = bridge.run_episode(t_index * plan.per_task + e)
-                finished.append(json.loads(result.to_json()))
+                result = json.loads(bridge.run_episode(t_index * plan.per_task + e).to_json())
+                if self.restorer is not None:
+                    result.update(self.restorer.episode())
+                finished.append(result)
                 self.on_episode(condition, finished)
         wall = time.monotonic() - started
         steps = sum(e["steps"] for e in finished)
@@ -119,7 +127,7 @@ class ConditionRunner:
             "episodes_run": len(finished), "timeouts": sum(e["timeouts"] for e in finished),
             "steps": steps, "wall_s": round(wall, 1), "steps_per_s": steps / wall if wall else 0.0,
             "hop_chains": dict(self.actions.chains), "latency": self.actions.latencies.summary(),
-            "episodes": finished,
+            **totals(finished), "episodes": finished,
         }
 
     def close(self) -> None:
