@@ -24,6 +24,8 @@ from crt_bridge.bus.wire import CorruptionConfig, NodeHealth, VlaConfig
 from crt_bridge.eval.table import Condition
 
 log = logging.getLogger("crt-eval")
+# What crt-vla does when a restored frame is late or missing, in every evaluation (see ensure).
+EVAL_RESTORER_LOSS = "hold"
 
 CORRUPT_NODE, CRT_NODE, POLICY_NODE = "corrupt-node", "crt-node", "crt-vla"
 
@@ -110,7 +112,7 @@ class Graph:
 
     def _binary(self, name: str) -> str:
         try:
-            return str(rust_binary(name, self.plan.bin_dir))
+            return str(rust_binary(name, self.plan.bin_dir, profile="release"))
         except MissingBinary as missing:
             raise EvalError(str(missing)) from missing
 
@@ -127,8 +129,11 @@ class Graph:
             self.health[CRT_NODE] = self._ensure_crt_node(bus)
         health = probe(self.session, POLICY_NODE, patience=1.0)
         if health is None:
+            # In lockstep the simulator waits for every action, so a restored frame that is late
+            # is waited for (hold), never replaced by its corrupted one: a +crt row acts on
+            # restored frames only. A crt-node that is gone shows as a recorded lockstep timeout.
             argv = [sys.executable, "-m", "crt_bridge.vla.node", "--policy.path", str(plan.policy_path),
-                    "--input-key", keys.CAM_RAW, *bus]
+                    "--input-key", keys.CAM_RAW, "--on-restorer-loss", EVAL_RESTORER_LOSS, *bus]
             if plan.vla_record:
                 argv += ["--record", str(plan.vla_record)]
             health = wait_for(self.session, POLICY_NODE, self._spawn(POLICY_NODE, argv), 180)
@@ -196,6 +201,11 @@ class Graph:
         if policy is None or (wanted is not None and policy.sha256 != wanted):
             raise EvalError(f"the running crt-vla acts with {policy.path if policy else '?'}, not {path} "
                             "(sha256 differs): stop it or run on another --zenoh-port")
+        loss = health.settings.get("on_restorer_loss")
+        if loss != EVAL_RESTORER_LOSS:
+            raise EvalError(f"the running crt-vla answers a lost restored frame with {loss!r}, not "
+                            f"{EVAL_RESTORER_LOSS!r}: a +crt row could act on corrupted frames; stop it or run on "
+                            "another --zenoh-port")
 
     def configure(self, condition: Condition) -> None:
         """corrupt-node applies the condition's corruption, crt-vla reads its frame key."""
