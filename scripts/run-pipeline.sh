@@ -17,7 +17,8 @@ OUT=${OUT:-runs/pipeline}
 TASKS=${TASKS:-handle-press-v3}
 EPISODES=${EPISODES:-2}
 PORT=${CRT_ZENOH_PORT:-7447}
-export CRT_BIN_DIR=${CRT_BIN_DIR:-target/debug} HF_HUB_OFFLINE=${HF_HUB_OFFLINE:-1} OMP_WAIT_POLICY=PASSIVE
+# The nodes run from the release build (crt_bridge.binaries; CRT_BIN_DIR overrides).
+export HF_HUB_OFFLINE=${HF_HUB_OFFLINE:-1} OMP_WAIT_POLICY=PASSIVE
 
 task_args=()
 for task in $TASKS; do task_args+=(--task "$task"); done

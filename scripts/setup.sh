@@ -53,6 +53,9 @@ fi
 scripts/gen-protos.sh "$VENV/bin/python"
 
 # --- Rust --------------------------------------------------------------------------------------
-# One debug build of everything, tests included, so `make test` compiles nothing new.
+# One build per profile, each once: debug for everything, tests included, so `make test` compiles
+# nothing new; release for the binaries that run for real and are measured (make run, crt-eval,
+# dataset writing, bench/; crt_bridge.binaries picks the profile).
 cargo build --workspace --all-targets --locked
+cargo build --workspace --release --bins --locked
 echo "setup: done"

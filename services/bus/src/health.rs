@@ -130,13 +130,17 @@ impl HealthQueryable {
         }
     }
 
-    /// `health` with this node's name, program, pid and start time: what a query would get
-    /// (for a node's last report in its log, say).
+    /// `health` with this node's name, program, pid and start time, and the setting `build`
+    /// (`debug` or `release`, so a measured number says which build made it): what a query
+    /// would get (for a node's last report in its log, say).
     pub fn stamp(&self, mut health: NodeHealth) -> NodeHealth {
         health.node.clone_from(&self.identity.node);
         health.program.clone_from(&self.identity.program);
         health.pid = self.identity.pid;
         health.started_unix_ns = self.identity.started_unix_ns;
+        health
+            .settings
+            .insert("build".to_owned(), BUILD_PROFILE.to_owned());
         health
     }
 
@@ -279,6 +283,13 @@ pub fn messages(health: &NodeHealth) -> MessageCounters {
     health.messages.clone().unwrap_or_default()
 }
 
+/// The cargo profile this node was compiled with, as its health reports it.
+pub const BUILD_PROFILE: &str = if cfg!(debug_assertions) {
+    "debug"
+} else {
+    "release"
+};
+
 /// One of a report's settings, `None` when it has no such setting.
 pub fn setting<'a>(health: &'a NodeHealth, name: &str) -> Option<&'a str> {
     health.settings.get(name).map(String::as_str)
@@ -379,6 +390,13 @@ mod tests {
         assert_eq!(health.pid, std::process::id());
         assert_eq!(health.started_unix_ns, started);
         assert_eq!(health.inputs, ["test/in"]);
+        // The build is stamped on, not left to the node.
+        let expected = if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        };
+        assert_eq!(health.settings["build"], expected);
         // Each query gets a fresh report.
         let again = read(&asker, "test-node", PATIENCE).await.unwrap();
         assert_ne!(again.settings["answers"], health.settings["answers"]);

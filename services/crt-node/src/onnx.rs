@@ -74,6 +74,15 @@ pub fn load(
         .collect();
     let (session, provider) = build_session(environment, &bytes, options)
         .with_context(|| format!("{} is not a loadable ONNX model", path.display()))?;
+    // Said once at start, so a log shows how every measured number was run.
+    tracing::info!(
+        what,
+        optimization = "all (level 3)",
+        intra_op_threads = options.threads,
+        intra_op_spinning = false,
+        ?provider,
+        "ONNX Runtime session"
+    );
     let id = metadata(&session, "crt.model_id").unwrap_or_else(|| {
         path.file_stem()
             .map(|s| s.to_string_lossy().into_owned())

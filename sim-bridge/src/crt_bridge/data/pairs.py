@@ -28,8 +28,8 @@ def build_pairs(clean: Path, out: Path, *, spec: str, seed: int, binary: str | N
         raise FileNotFoundError(f"{clean} is not a clean set: {INDEX} is missing (make one with crt-dataset metaworld)")
     if (out / PAIRS).exists():
         raise FileExistsError(f"{out} already holds a paired set ({PAIRS}); pick a new folder")
-    command = [binary or str(rust_binary("crt-corrupt")), "--pairs", "--corruption", spec, "--seed", str(seed),
-               str(clean), str(out)]
+    corrupt = binary or str(rust_binary("crt-corrupt", profile="release"))
+    command = [corrupt, "--pairs", "--corruption", spec, "--seed", str(seed), str(clean), str(out)]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode != 0:
         raise PairingFailed(f"crt-corrupt --pairs failed on {clean}: {result.stderr.strip()}")
