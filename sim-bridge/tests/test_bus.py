@@ -171,3 +171,27 @@ def test_the_key_space_is_the_rust_one():
     python = {name: value for name, value in vars(keys).items() if name.isupper()}
     assert python == declared
     assert keys.health("crt-node") == "robot/health/crt-node" and 'format!("robot/health/{node}")' in rust
+
+
+def test_a_node_too_busy_for_the_first_try_is_asked_again(port):
+    """The session's own "Timeout" error reply (a matched queryable that did not answer within the
+    try) is not the node refusing: ask asks again and gets the answer."""
+    from crt_bridge.bus import ask, query
+
+    session = open_session(port=port)
+    calls: list[float] = []
+
+    def busy_then_ready(q) -> None:
+        calls.append(time.monotonic())
+        if len(calls) == 1:
+            time.sleep(query.ASK_ATTEMPT_TIMEOUT_S + 0.3)  # the first try times out meanwhile
+            return
+        q.reply("test/busy", b"here")
+
+    queryable = session.declare_queryable("test/busy", busy_then_ready)
+    try:
+        assert ask(session, "test/busy", patience=20) == b"here"
+        assert len(calls) >= 2
+    finally:
+        queryable.undeclare()
+        session.close()

@@ -96,6 +96,9 @@ async fn ask_until_answered(
                 // attempt's timeout; closed with nothing in it, no queryable matched (yet).
                 let mut got = Vec::new();
                 while let Ok(reply) = replies.recv_async().await {
+                    if is_session_timeout(&reply) {
+                        continue;
+                    }
                     got.push(decode_reply(&reply, key));
                     if wanted == Wanted::First {
                         break;
@@ -118,6 +121,17 @@ async fn ask_until_answered(
         tokio::time::sleep(RETRY_PAUSE).await;
     }
 }
+
+/// The error reply Zenoh itself gives a query that a queryable matched but did not answer within
+/// the attempt's timeout (a busy node), from the session or from the routing in between: the text
+/// "Timeout", which no node of ours replies with. Not an answer, so the query is asked again.
+fn is_session_timeout(reply: &zenoh::query::Reply) -> bool {
+    reply
+        .result()
+        .is_err_and(|err| err.payload().to_bytes().as_ref() == ZENOH_TIMEOUT)
+}
+
+const ZENOH_TIMEOUT: &[u8] = b"Timeout";
 
 /// An ok reply's key and payload, or an error reply's text (its key is the one asked: an error
 /// reply names none).
@@ -218,6 +232,31 @@ mod tests {
                 .starts_with("no reply on test/nobody after"),
             "{error}"
         );
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_node_too_busy_for_the_first_try_is_asked_again() {
+        let (asker, answerer) = crate::test_sessions::two().await;
+        let queryable = answerer.declare_queryable("test/busy").await.unwrap();
+        let serve = tokio::spawn(async move {
+            // The first query is answered only after its try has timed out; the next at once.
+            let first = queryable.recv_async().await.unwrap();
+            tokio::time::sleep(ATTEMPT_TIMEOUT + Duration::from_millis(300)).await;
+            drop(first);
+            let second = queryable.recv_async().await.unwrap();
+            second.reply("test/busy", "here").await.unwrap();
+            queryable
+        });
+        let answer = ask(&asker, "test/busy", None, Duration::from_secs(20))
+            .await
+            .expect("answered on a later try");
+        assert_eq!(
+            answer,
+            Ok(b"here".to_vec()),
+            "the session's timeout is not a reply"
+        );
+        serve.await.unwrap();
+        drop(answerer);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

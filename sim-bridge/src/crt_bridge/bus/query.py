@@ -25,12 +25,19 @@ ASK_ATTEMPT_TIMEOUT_S = 2.0
 ASK_RETRY_PAUSE_S = 0.05
 
 
+def _session_timeout(reply) -> bool:
+    """The error reply Zenoh itself gives a get that a queryable matched but did not answer within
+    the attempt's timeout (a busy node), from the session or the routing in between: the text
+    "Timeout", which no node of ours replies with. Not an answer, so the question is asked again."""
+    return reply.err.payload.to_bytes() == b"Timeout"
+
+
 def ask(session: zenoh.Session, key: str, payload: bytes | None = None, patience: float = 10.0) -> bytes:
     """The payload of the first reply on ``key``, asked again until a reply comes or ``patience``
     seconds pass. A get that no queryable matched ends at once with no reply, exactly like one to
     a node that is gone; only asking again tells a node still being discovered from a dead one.
 
-    Raises :class:`Refused` on an error reply, :class:`Unanswered` when nobody answered.
+    Raises :class:`Refused` on a node's error reply, :class:`Unanswered` when nobody answered in time.
     """
     started = time.monotonic()
     deadline = started + patience
@@ -41,6 +48,8 @@ def ask(session: zenoh.Session, key: str, payload: bytes | None = None, patience
         for reply in session.get(key, payload=payload, timeout=attempt_timeout):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
+            if _session_timeout(reply):
+                continue
             raise Refused(key, reply.err.payload.to_bytes().decode(errors="replace"))
         if time.monotonic() + ASK_RETRY_PAUSE_S >= deadline:
             raise Unanswered(f"no reply on {key} after {attempts} tries over {time.monotonic() - started:.2f} s")
