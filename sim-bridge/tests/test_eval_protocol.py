@@ -178,3 +178,31 @@ def test_the_plot_draws_a_cell_at_100_percent(tmp_path):
                                                  for c in ("clean", "clean+crt") for e in range(30)])
     bar_plot({"protocol": {"name": "p"}, "summary": summary}, tmp_path / "t.png")
     assert (tmp_path / "t.png").stat().st_size > 0
+
+
+def test_restorer_losses_are_read_from_crt_vla_and_summed_over_episodes():
+    from crt_bridge.eval.graph import EvalError
+    from crt_bridge.eval.restorer import counts_of, totals
+
+    settings = {"restorer_losses": "2", "restorer_returns": "1", "fallback_frames": "17", "episodes": "4"}
+    assert counts_of(settings) == {"restorer_losses": 2, "restorer_returns": 1, "unrestored_steps": 17}
+    assert counts_of({}) == {"restorer_losses": 0, "restorer_returns": 0, "unrestored_steps": 0}
+    with pytest.raises(EvalError, match="not a count"):
+        counts_of({"restorer_losses": "-1"})
+    # A record written before the counts existed (a resumed log) adds nothing.
+    records = [{"restorer_losses": 1, "restorer_returns": 1, "unrestored_steps": 5}, {"success": True}]
+    assert totals(records) == {"restorer_losses": 1, "restorer_returns": 1, "unrestored_steps": 5}
+
+
+def test_the_paper_table_sits_beside_ours_with_the_papers_own_ratios():
+    from crt_bridge.eval.paper import TABLE_I, beside
+
+    results = json.loads((REPO / "results" / "metaworld-pixel-dev" / "results.json").read_text())
+    table = beside(results, "SmolVLA Meta-World")
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in table.splitlines() if line.startswith("| ")}
+    # The paper's own numbers and Δ (Table I: Meta-World lines 0.5, 20.6 % = -64.48 % against clean 58).
+    assert "20.6 % (×0.36)" in rows["horizontal-lines:0.5"] and "32.2 % (×0.56)" in rows["horizontal-lines:0.5"]
+    assert TABLE_I["pi0.5 LIBERO-10"]["horizontal-lines:0.5"] == (2.0, 87.0)
+    # Ours, from the JSON: the dev run's lines 0.5 went 2/30 -> 18/30, significantly.
+    assert "(2/30;" in rows["horizontal-lines:0.5"] and "(18/30;" in rows["horizontal-lines:0.5"]
+    assert " *" in rows["horizontal-lines:0.5"] and " *" not in rows["gaussian-noise:0.2"]
