@@ -52,6 +52,7 @@ from crt_bridge.bus import HopPublisher, keys, now_unix_ns, open_session
 from crt_bridge.bus.frames import build_frame
 from crt_bridge.bus.health import read_health
 from crt_bridge.bus.validate import DEFAULT_LIMITS, Rejection, decode_action
+from crt_bridge.eval.graph import terminate
 
 REPO = Path(__file__).resolve().parents[1]
 # Steps per episode at most (30 s at 30 Hz): what this script keeps per episode is bounded by it.
@@ -211,13 +212,7 @@ class Nodes:
 
     def stop(self) -> None:
         for process in reversed(self.processes):
-            if process.poll() is None:
-                process.terminate()
-                try:
-                    process.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    process.kill()
-                    process.wait(timeout=5)
+            terminate(process)
 
 
 @dataclass

@@ -25,17 +25,22 @@ GATES = ("always", "detect", "blend")
 RESTORED, PASSED_THROUGH, FAILED = "RESTORED", "PASSED_THROUGH", "FAILED"
 
 
+def _load(model: bytes, model_id: str, threads: int, what: str, contract_name: str, check):
+    """(sha256, session, checked I/O, id) of an ONNX file, or a ContractError that says what is off."""
+    session = contract.session(model, threads=threads, what=what)
+    try:
+        io = check(session)
+    except contract.ContractError as err:
+        raise contract.ContractError(f"{what} {model_id} does not fit the {contract_name} contract: {err}") from err
+    return contract.sha256_hex(model), session, io, contract.metadata(session, "crt.model_id") or model_id
+
+
 class Generator:
     """A CRT generator checked against the contract; ``run`` maps a batch to (restored, mask)."""
 
     def __init__(self, model: bytes, *, model_id: str, threads: int = 1):
-        self.sha256 = contract.sha256_hex(model)
-        self.session = contract.session(model, threads=threads, what="model")
-        try:
-            self.io = contract.check_generator(self.session)
-        except contract.ContractError as err:
-            raise contract.ContractError(f"model {model_id} does not fit the restoration contract: {err}") from err
-        self.id = contract.metadata(self.session, "crt.model_id") or model_id
+        self.sha256, self.session, self.io, self.id = _load(model, model_id, threads, "model",
+                                                            "restoration", contract.check_generator)
 
     @property
     def has_mask(self) -> bool:
@@ -66,13 +71,8 @@ class Detector:
     """The detect gate's classifier; ``run`` scores a batch (NaN counts as corrupted)."""
 
     def __init__(self, model: bytes, *, model_id: str, threads: int = 1):
-        self.sha256 = contract.sha256_hex(model)
-        self.session = contract.session(model, threads=threads, what="detector")
-        try:
-            self.io = contract.check_detector(self.session)
-        except contract.ContractError as err:
-            raise contract.ContractError(f"detector {model_id} does not fit the detector contract: {err}") from err
-        self.id = contract.metadata(self.session, "crt.model_id") or model_id
+        self.sha256, self.session, self.io, self.id = _load(model, model_id, threads, "detector", "detector",
+                                                            contract.check_detector)
 
     def run(self, batch: np.ndarray) -> list[Detection]:
         names = ["score"] + (["kind_logits"] if self.io.kinds else [])
