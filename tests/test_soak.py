@@ -9,7 +9,12 @@ CI runs ``CRT_SOAK_SECONDS`` (default 60); the full run is by hand:
 
     CRT_SOAK_SECONDS=600 CRT_SOAK_OUT=bench/results/soak-rss.json .venv/bin/pytest -q tests/test_soak.py
 
-``CRT_SOAK_SIZE`` (default 128) is the side of both cameras' square frames.
+``CRT_SOAK_SIZE`` (default 128) is the side of both cameras' square frames; ``CRT_SOAK_MODEL`` (default
+the tiny fixture) the model crt-node restores with; ``CRT_BIN_DIR=target/release`` soaks the release
+build (the summary says which build ran, as crt-node reports it):
+
+    CRT_SOAK_SECONDS=600 CRT_SOAK_SIZE=120 CRT_SOAK_MODEL=models/metaworld.onnx CRT_BIN_DIR=target/release \
+        CRT_SOAK_OUT=bench/results/soak-release.json .venv/bin/pytest -q -s tests/test_soak.py -k soak_two
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conditions import health_until, idle, settled
+from conditions import health, health_until, idle, settled
 from google.protobuf.json_format import MessageToDict
 from procmem import flatness, status_kib
 
@@ -48,11 +53,12 @@ def test_flatness_judge_catches_a_leak_and_tolerates_jitter():
 def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     seconds = float(os.environ.get("CRT_SOAK_SECONDS", "60"))
     side = int(os.environ.get("CRT_SOAK_SIZE", "128"))
+    model = Path(os.environ.get("CRT_SOAK_MODEL", FIXTURES / "crt-tiny.onnx"))
     warmup_s = max(10.0, 0.2 * seconds)
     bus = ["--zenoh-port", str(port)]
     nodes = {
         "corrupt-node": spawn(rust_bin("corrupt-node"), "--corruption", "gaussian-noise:0.2", *bus),
-        "crt-node": spawn(rust_bin("crt-node"), "--model", str(FIXTURES / "crt-tiny.onnx"), *bus),
+        "crt-node": spawn(rust_bin("crt-node"), "--model", str(model), *bus),
     }
     session = open_session(port=port)
     raw = HopPublisher(session, "robot/cam/raw", "sim")
@@ -86,6 +92,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     next_sample = started
     published = 0
     before = health_until(session, idle, "crt-node idle after the warm-up", 30, process=nodes["crt-node"]).messages
+    corrupt_before = health(session, "corrupt-node").messages
     try:
         while (now := time.monotonic()) < started + seconds:
             if now >= next_sample:
@@ -105,6 +112,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
         assert node.poll() is None, f"{name} died during the soak"
     final = health_until(session, idle, "crt-node idle after the soak", 30, process=nodes["crt-node"])
     after = final.messages
+    corrupt_after = health(session, "corrupt-node").messages
 
     warmup = int(warmup_s / SAMPLE_PERIOD_S)
     judged = {name: flatness(values, warmup) for name, values in series.items()}
@@ -115,7 +123,8 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
         "rate_hz": RATE_HZ,
         "cameras": CAMERAS,
         "side": side,
-        "model": "crt-tiny.onnx",
+        "model": model.name,
+        "crt_node_build": final.settings.get("build", "unknown"),
         "corruption": "gaussian-noise:0.2",
         "warmup_s": warmup_s,
         "sample_period_s": SAMPLE_PERIOD_S,
@@ -123,6 +132,8 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
         "achieved_hz": published / seconds,
         "restored_received": received,
         "crt_node_frames": {"in": crt_in, "accounted": crt_accounted, "dropped": after.dropped - before.dropped},
+        "corrupt_node_frames": {"in": corrupt_after.arrived - corrupt_before.arrived,
+                                "dropped": corrupt_after.dropped - corrupt_before.dropped},
         "crt_node_us": {span.name: MessageToDict(span) for span in final.latency},
         "machine": f"{platform.node()} {os.cpu_count()} CPUs",
         "flatness": {
