@@ -54,17 +54,37 @@ def episode_rng(seed: int, episode: int) -> np.random.Generator:
     return np.random.default_rng([seed, episode])
 
 
-def make_simulator(task: str, *, seed: int, width: int, height: int, cameras: list[str] | None = None) -> Simulator:
-    """Builds the simulator of ``task``: ``metaworld/<env-name>`` or ``libero_10/<index>``."""
+RENDER_QUALITIES = ("default", "fast")
+
+
+def make_simulator(
+    task: str,
+    *,
+    seed: int,
+    width: int,
+    height: int,
+    cameras: list[str] | None = None,
+    render_quality: str | None = None,
+) -> Simulator:
+    """Builds the simulator of ``task``: ``metaworld/<env-name>`` or ``libero_10/<index>``.
+
+    ``render_quality`` (None: the simulator's default): LIBERO ``"default"`` (robosuite's settings,
+    the frames the shipped LIBERO models were trained on) or ``"fast"``; Meta-World renders with
+    the fast settings only, so it takes ``"fast"`` or None."""
+    if render_quality not in (None, *RENDER_QUALITIES):
+        raise ValueError(f"unknown render quality {render_quality!r}; expected one of: {', '.join(RENDER_QUALITIES)}")
     benchmark, _, name = task.partition("/")
     if benchmark == "metaworld":
         from crt_bridge.sim.metaworld import MetaWorldSim
 
+        if render_quality == "default":
+            raise ValueError("Meta-World renders with the fast settings only (--render-quality fast)")
         return MetaWorldSim(name, seed=seed, width=width, height=height, cameras=cameras)
     if benchmark == "libero_10":
         from crt_bridge.sim.libero import LiberoSim
 
-        return LiberoSim(name, seed=seed, width=width, height=height, cameras=cameras)
+        quality = {} if render_quality is None else {"render_quality": render_quality}
+        return LiberoSim(name, seed=seed, width=width, height=height, cameras=cameras, **quality)
     raise ValueError(f"unknown task {task!r}: expected metaworld/<task>-v3 or libero_10/<0..9>")
 
 

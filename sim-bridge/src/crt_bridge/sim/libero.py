@@ -12,6 +12,17 @@ works the same, since only ``benchmark.get_benchmark_dict``, ``get_libero_path``
   default. robosuite renders them upside down; they are turned upright (``img[::-1]``).
 - State: end-effector position (3), end-effector quaternion (4, x y z w), gripper joints (2).
 - Action: 7 floats in [-1, 1] (OSC pose delta 6 + gripper), robosuite's default controller.
+- Speed (none of it touches the physics or the control: same controller, 20 Hz, 25 substeps of
+  2 ms, so the same actions give the same states): only the observables the bridge returns are
+  computed, and the offscreen buffer is the camera size, not robosuite's 640x480. robosuite's hard
+  reset (a new model, sim and GL context every episode, ~4 s) stays: without it state leaks from
+  one episode into the next (seen: the Panda gripper's last command; by LIBERO's code, also the
+  stove's burner site), and the
+  same actions no longer give the same states (tests/test_libero_speed.py).
+- Render quality (``render_quality``): ``"default"`` draws exactly today's frames (robosuite's
+  settings: 4x multisampling, shadows, reflections); ``"fast"`` turns those three off (what
+  Meta-World renders with). The frames differ (antialiasing), so a model trained on one should be
+  fed that one; sim-bridge/README.md has the PSNR between them and the speed of each.
 """
 
 from __future__ import annotations
@@ -31,6 +42,13 @@ SUITE = "libero_10"
 # Our camera name -> robosuite's observation key prefix.
 CAMERAS = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
 DEFAULT_SIZE = 360
+# "default": robosuite's render settings, the frames models/libero*.onnx were trained on.
+# "fast": no multisampling, shadows or reflections (Meta-World's settings).
+RENDER_QUALITIES = ("default", "fast")  # the same names as crt_bridge.sim.RENDER_QUALITIES
+DEFAULT_RENDER_QUALITY = "default"
+# The observables the bridge returns (besides the cameras' images); robosuite computes ~40 more
+# (joint sines, object poses relative to the gripper, ...) that nobody reads.
+STATE_OBSERVABLES = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 # LIBERO-10's evaluation horizon (the longest tasks need ~500 steps of a good policy).
 DEFAULT_MAX_STEPS = 520
 
@@ -44,7 +62,84 @@ def load_suite():
 
 
 def state_vector(obs: dict) -> np.ndarray:
-    return np.concatenate([obs["robot0_eef_pos"], obs["robot0_eef_quat"], obs["robot0_gripper_qpos"]])
+    return np.concatenate([obs[name] for name in STATE_OBSERVABLES])
+
+
+def make_env(bddl: str, cameras: list[str], width: int, height: int, *, stock: bool = False):
+    """LIBERO's ``OffScreenRenderEnv`` rendering robosuite ``cameras`` at ``width`` x ``height``.
+
+    ``stock=True`` builds it as LIBERO's own evaluation does (every observable): the reference the
+    lean env is checked against (tests/test_libero_speed.py, bench/libero_speed.py). Otherwise only
+    the cameras and :data:`STATE_OBSERVABLES` are computed; disabled observables keep their state
+    through robosuite's hard reset (it swaps their sensors, not the observables).
+    """
+    from libero.libero.envs import OffScreenRenderEnv
+
+    env = OffScreenRenderEnv(
+        bddl_file_name=bddl,
+        camera_names=cameras,
+        camera_heights=height,
+        camera_widths=width,
+    )
+    if not stock:
+        wanted = {f"{camera}_image" for camera in cameras} | set(STATE_OBSERVABLES)
+        for name in env.env.observation_names:
+            if name not in wanted:
+                env.env.modify_observable(name, "enabled", False)
+    return env
+
+
+def visual_settings(width: int, height: int, quality: str):
+    """An XML processor for robosuite (``set_xml_processor``): the model it compiles at every hard
+    reset gets an offscreen buffer of the camera size and, in ``"fast"``, no multisampling.
+
+    MuJoCo's render context reads both from the model when it is made, and the hard reset makes a
+    new one each episode; set in the XML, they cost nothing, where remaking the context after the
+    reset re-uploads the scene's ~190 MB of textures (~1 s). Only ``<visual>`` is touched."""
+    import xml.etree.ElementTree as ET
+
+    def process(xml: str) -> str:
+        root = ET.fromstring(xml)
+        visual = root.find("visual")
+        if visual is None:
+            visual = ET.SubElement(root, "visual")
+        for tag, attributes in (("global", {"offwidth": width, "offheight": height}),
+                                ("quality", {"offsamples": 0} if quality == "fast" else {})):  # fmt: skip
+            element = visual.find(tag)
+            if element is None:
+                element = ET.SubElement(visual, tag)
+            for key, value in attributes.items():
+                element.set(key, str(value))
+        return ET.tostring(root, encoding="unicode")
+
+    return process
+
+
+def apply_render_quality(env, quality: str, buffer: tuple[int, int] | None = None) -> None:
+    """Puts robosuite's offscreen render context of ``env`` in ``quality``; ``buffer`` (width,
+    height) resizes its offscreen buffer, None leaves it. Idempotent, and cheap when nothing changes.
+
+    Runs after every reset, because robosuite's hard reset makes a new context with the model's
+    settings. ``"default"`` leaves robosuite's settings as they are."""
+    import mujoco
+
+    if quality not in RENDER_QUALITIES:
+        raise ValueError(f"unknown render quality {quality!r}; expected one of: {', '.join(RENDER_QUALITIES)}")
+    sim = env.env.sim
+    context = sim._render_context_offscreen
+    model = sim.model._model
+    width, height = buffer or (context.con.offWidth, context.con.offHeight)
+    samples = 0 if quality == "fast" else context.con.offSamples
+    if (context.con.offWidth, context.con.offHeight, context.con.offSamples) != (width, height, samples):
+        # mjr_makeContext reads the buffer size and multisamples from the model: set them, remake.
+        model.vis.global_.offwidth, model.vis.global_.offheight = width, height
+        model.vis.quality.offsamples = samples
+        context.gl_ctx.make_current()
+        context.con.free()
+        context._set_mujoco_context_and_buffers()
+    if quality == "fast":
+        context.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
 
 class LiberoSim:
@@ -59,6 +154,8 @@ class LiberoSim:
         height: int = DEFAULT_SIZE,
         cameras: list[str] | None = None,
         max_steps: int = DEFAULT_MAX_STEPS,
+        render_quality: str = DEFAULT_RENDER_QUALITY,
+        stock_env: bool = False,
     ):
         suite = load_suite()
         try:
@@ -71,8 +168,10 @@ class LiberoSim:
         unknown = [camera for camera in self.cameras if camera not in CAMERAS]
         if unknown:
             raise ValueError(f"unknown camera(s) {unknown}; LIBERO cameras are: {', '.join(CAMERAS)}")
+        if render_quality not in RENDER_QUALITIES:
+            known = ", ".join(RENDER_QUALITIES)
+            raise ValueError(f"unknown render quality {render_quality!r}; expected one of: {known}")
         from libero.libero import get_libero_path
-        from libero.libero.envs import OffScreenRenderEnv
 
         task = suite.get_task(index)
         self.index = index
@@ -83,12 +182,13 @@ class LiberoSim:
         self.max_steps = max_steps
         self._init_states = suite.get_task_init_states(index)
         bddl = os.path.join(get_libero_path("bddl_files"), task.problem_folder, task.bddl_file)
-        self._env = OffScreenRenderEnv(
-            bddl_file_name=bddl,
-            camera_names=[CAMERAS[camera] for camera in self.cameras],
-            camera_heights=height,
-            camera_widths=width,
-        )
+        self.render_quality = render_quality
+        # The lean env draws into a buffer of the camera size, not robosuite's 640x480: the pixels of
+        # the viewport do not depend on the buffer around it (tests/test_libero_speed.py holds that).
+        self._buffer = None if stock_env else (width, height)
+        self._env = make_env(bddl, [CAMERAS[camera] for camera in self.cameras], width, height, stock=stock_env)
+        if not stock_env:
+            self._env.env.set_xml_processor(visual_settings(width, height, render_quality))
         self._env.seed(seed)
         self._steps = 0
         self.init_state_index: int | None = None
@@ -100,7 +200,10 @@ class LiberoSim:
     def reset(self, episode: int, scene: tuple[int, int] | None = None) -> Observation:
         # LIBERO's scenes are its suite's init states: a scene names one by its index.
         self.init_state_index = (scene[1] if scene is not None else episode) % len(self._init_states)
+        self._make_current()
         self._env.reset()
+        apply_render_quality(self._env, self.render_quality, self._buffer)
+        self._make_current()
         obs = self._env.set_init_state(self._init_states[self.init_state_index])
         self._steps = 0
         return self._observation(obs, 0.0, False, {"init_state": self.init_state_index})
@@ -109,9 +212,15 @@ class LiberoSim:
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (self.action_dim,):
             raise ValueError(f"LIBERO takes a {self.action_dim}-float action, got shape {action.shape}")
+        self._make_current()
         obs, reward, _, info = self._env.step(np.clip(action, -1.0, 1.0))
         self._steps += 1
         return self._observation(obs, float(reward), bool(self._env.check_success()), info)
+
+    def _make_current(self) -> None:
+        # robosuite makes its GL context current only when it creates it, and renders into whichever
+        # is current: with two simulators in one process (an A/B check) each must claim its own.
+        self._env.env.sim._render_context_offscreen.gl_ctx.make_current()
 
     def _observation(self, obs: dict, reward: float, success: bool, info: dict) -> Observation:
         images = {camera: np.ascontiguousarray(obs[f"{CAMERAS[camera]}_image"][::-1]) for camera in self.cameras}

@@ -18,7 +18,7 @@ import sys
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, keys, open_session_from_args
 from crt_bridge.logs import setup_logging
-from crt_bridge.sim import BENCHMARKS, default_size, make_simulator, resolve_tasks
+from crt_bridge.sim import BENCHMARKS, RENDER_QUALITIES, default_size, make_simulator, resolve_tasks
 from crt_bridge.sim.bridge import NODE, Bridge, BridgeConfig
 
 log = logging.getLogger("crt-sim")
@@ -35,6 +35,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", action="append", help="camera to publish (repeatable; default corner2 / both LIBERO)")
     p.add_argument("--width", type=int, help="image width (default: the paper's, 480 Meta-World, 360 LIBERO)")
     p.add_argument("--height", type=int, help="image height (default as --width)")
+    p.add_argument("--render-quality", choices=RENDER_QUALITIES,
+                   help="LIBERO: default (robosuite's settings, what the shipped LIBERO models saw) or fast "
+                        "(no multisampling, shadows, reflections); Meta-World is always fast")  # fmt: skip
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--action-timeout-s", type=float, default=5.0, help="lockstep: wait this long for each action")
     p.add_argument("--on-timeout", choices=("continue", "end"), default="continue", help="lockstep: after a timeout")
@@ -85,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
             width = args.width or args.height or default_size(task)
             height = args.height or width
             try:
-                sim = make_simulator(task, seed=args.seed, width=width, height=height, cameras=args.camera)
+                sim = make_simulator(task, seed=args.seed, width=width, height=height, cameras=args.camera,
+                                     render_quality=args.render_quality)  # fmt: skip
             except ValueError as err:
                 print(f"crt-sim: {err}", file=sys.stderr)
                 return 2
