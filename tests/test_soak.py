@@ -19,6 +19,8 @@ build (the summary says which build ran, as crt-node reports it):
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import json
 import os
 import platform
@@ -86,6 +88,10 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
 
     consumer = threading.Thread(target=consume, daemon=True)
     consumer.start()
+    # The test process also holds what earlier tests in the same pytest run left behind (a torch
+    # policy in a reference cycle, say): collected and handed back to the system now, so that the
+    # soak's baseline is this test's own and a late collection cannot pass for a change.
+    settle_memory()
     pids = {name: node.pid for name, node in nodes.items()} | {"test process (sim + VLA)": os.getpid()}
     series: dict[str, list[int]] = {name: [] for name in pids}
     started = time.monotonic()
@@ -160,6 +166,15 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     assert crt_in == crt_accounted, f"crt-node lost frames silently: {after}"
     for name, j in judged.items():
         assert j.flat, f"{name} RSS not flat: {j.describe()}"
+
+
+def settle_memory() -> None:
+    """Runs the garbage collector and returns freed heap pages to the system (glibc)."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: the collection alone
+        pass
 
 
 @pytest.fixture(autouse=True)
