@@ -40,7 +40,7 @@ def quantize_int8(src: str | Path, out: str | Path, *, data: list[str] | None = 
         quantize_dynamic(str(src), str(raw), op_types_to_quantize=QUANTIZED_OPS, per_channel=True,
                          weight_type=QuantType.QInt8)
         model = onnx.load(str(raw))
-    deltas = psnr_deltas(src, model, data) if data else {}
+        deltas = psnr_deltas(src, raw, data) if data else {}
     metadata.update({
         "crt.int8": (f"dynamic, per-channel int8 weights of {'/'.join(QUANTIZED_OPS)}, from {src.name} "
                      f"(sha256 {hashlib.sha256(src.read_bytes()).hexdigest()})"),
@@ -57,17 +57,12 @@ def quantize_int8(src: str | Path, out: str | Path, *, data: list[str] | None = 
     return deltas
 
 
-def psnr_deltas(fp32: Path, int8_model, data: list[str]) -> dict[str, float]:
+def psnr_deltas(fp32: Path, int8: Path, data: list[str]) -> dict[str, float]:
     """Per corruption: mean PSNR of the int8 model minus the fp32 model's, on the same pairs."""
-    import onnx
-
     from .evaluate import OnnxRestorer, evaluate
 
-    with tempfile.TemporaryDirectory() as scratch:
-        path = Path(scratch) / "int8.onnx"
-        onnx.save_model(int8_model, str(path))
-        methods = {"fp32": OnnxRestorer(str(fp32)), "int8": OnnxRestorer(str(path))}
-        results = evaluate(data, methods, limit=None, split="all")
+    methods = {"fp32": OnnxRestorer(str(fp32)), "int8": OnnxRestorer(str(int8))}
+    results = evaluate(data, methods, limit=None, split="all")
     return {label: round(cells["int8"]["psnr"] - cells["fp32"]["psnr"], 4) for label, cells in results.items()}
 
 
