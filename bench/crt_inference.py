@@ -17,7 +17,6 @@ import json
 import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,16 +27,13 @@ from crt_models.export import export_onnx
 from crt_models.generator import CRTGenerator, get_config
 from crt_models.quantize import quantize_int8
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from crt_node import interleaved  # noqa: E402
+
 
 def timed_rounds(runs: dict, iters: int) -> dict[str, float]:
-    samples = {name: [] for name in runs}
-    for index in range(iters + 3):
-        for name, run in runs.items():
-            started = time.perf_counter()
-            run()
-            if index >= 3:
-                samples[name].append(time.perf_counter() - started)
-    return {name: 1e3 * statistics.median(values) for name, values in samples.items()}
+    """Median milliseconds per call of each run, interleaved (``crt_node.interleaved``)."""
+    return {name: 1e3 * statistics.median(values) for name, values in interleaved(runs, iters).items()}
 
 
 def main() -> int:

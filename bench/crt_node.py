@@ -48,6 +48,19 @@ def median_us(samples: list[float]) -> float:
     return statistics.median(samples) * 1e6
 
 
+def interleaved(runs: dict, iters: int, warmup: int = 3) -> dict[str, list[float]]:
+    """Seconds per call of each run, the runs taking turns round by round (after ``warmup`` rounds),
+    so the machine's load falls on all of them alike."""
+    samples: dict[str, list[float]] = {name: [] for name in runs}
+    for round_index in range(iters + warmup):
+        for name, run in runs.items():
+            started = time.perf_counter()
+            run()
+            if round_index >= warmup:
+                samples[name].append(time.perf_counter() - started)
+    return samples
+
+
 def rust_bench(bin_dir: Path, model: Path, side: int, cameras: int, iters: int, threads: int) -> dict:
     out = subprocess.run(
         [
@@ -102,14 +115,7 @@ def python_runs(model: Path, checkpoint: Path | None, batch: np.ndarray, iters: 
                 generator(tensor)
 
         runs["torch_eager_us"] = eager
-    samples = {name: [] for name in runs}
-    for round_index in range(iters + 3):
-        for name, run in runs.items():
-            started = time.perf_counter()
-            run()
-            if round_index >= 3:
-                samples[name].append(time.perf_counter() - started)
-    return {name: median_us(values) for name, values in samples.items()}
+    return {name: median_us(values) for name, values in interleaved(runs, iters).items()}
 
 
 def bus_hop(bin_dir: Path, model: Path, side: int, cameras: int, iters: int, threads: int) -> list[float]:
