@@ -68,6 +68,11 @@ def trained(tmp_path_factory):
             seed=0,
             scales=[56, 64],
             scales_val=[64],
+            sets=None,
+            hard_negative_repeat=0,
+            hard_negative_score=0.3,
+            cosine=False,
+            flip=False,
         )
     )
     return out
@@ -92,3 +97,89 @@ def test_the_export_meets_crt_nodes_detector_contract(trained, tmp_path):
     score, kinds = session.run(None, {"image": np.random.default_rng(1).random((2, 3, 64, 96), dtype=np.float32)})
     assert score.shape == (2,) and kinds.shape == (2, 1)
     assert ((score >= 0) & (score <= 1)).all()
+
+
+# --- split-file data (crt-dataset gate-sets): labels, the held-out rule, calibration ---------------
+
+def write_gate_sets(root: Path, test_task: str = "held") -> Path:
+    """A sets.json like crt-dataset gate-sets writes: per split one clean set, paired with a
+    restore corruption (a black square) and a pass-through one (a uniform brightening)."""
+    rows = []
+    rng = np.random.default_rng(1)
+    for split, task, style, episodes in (("train", "seen", "fast-jitter", 6), ("dev", "other", "relit", 3),
+                                         ("test", test_task, "relit", 3)):
+        for spec, label in (("centered-square:0.3", "restore"), ("brightness@3", "pass")):
+            folder = root / split / style / spec
+            lines = []
+            for episode in range(episodes):
+                for step in range(3):
+                    clean = (np.kron(rng.random((4, 4, 3)), np.ones((8, 8, 1))) * 200).astype(np.uint8)
+                    corrupted = clean.copy()
+                    if label == "restore":
+                        corrupted[8:24, 8:24] = 0
+                    else:
+                        corrupted = np.minimum(corrupted.astype(int) + 40, 255).astype(np.uint8)
+                    for kind, image in (("clean", clean), ("corrupted", corrupted)):
+                        path = folder / kind / f"{episode}-{step}.png"
+                        path.parent.mkdir(parents=True, exist_ok=True)
+                        Image.fromarray(image).save(path)
+                    lines.append({"clean": f"clean/{episode}-{step}.png", "corrupted": f"corrupted/{episode}-{step}.png",
+                                  "spec": spec, "episode": episode, "step": step, "task": task, "camera": "cam"})
+            (folder / "pairs.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+            rows.append({"split": split, "style": style, "tasks": [task], "spec": spec, "label": label,
+                         "clean": f"{split}/{style}/clean", "path": f"{split}/{style}/{spec}", "seed": 0,
+                         "loop_style": False})
+    (root / "sets.json").write_text("".join(json.dumps(row) + "\n" for row in rows))
+    return root / "sets.json"
+
+
+def test_gate_sets_label_pass_through_as_clean_and_count_each_clean_frame_once(tmp_path):
+    from crt_models.detector_data import from_gate_sets
+
+    samples, kinds = from_gate_sets(write_gate_sets(tmp_path), "train")
+    assert kinds == ["centered-square"]
+    by_spec = {}
+    for s in samples:
+        by_spec.setdefault(s.spec, []).append(s)
+    # Two paired sets share one clean set: its 18 frames are negatives once, not twice.
+    assert len(by_spec["clean"]) == 18 and all(s.target == 0.0 for s in by_spec["clean"])
+    assert all(s.target == 0.0 and s.kind == -1 for s in by_spec["brightness@3"])
+    assert all(s.target == 1.0 and s.kind == 0 for s in by_spec["centered-square:0.3"])
+
+
+def test_sets_whose_test_split_shares_a_task_with_training_are_refused(tmp_path):
+    from crt_models.detector_data import check_held_out
+
+    check_held_out(write_gate_sets(tmp_path / "good"))
+    with pytest.raises(ValueError, match="shares"):
+        check_held_out(write_gate_sets(tmp_path / "leaky", test_task="seen"))
+
+
+def test_the_calibrated_threshold_keeps_false_positives_at_the_target():
+    from crt_models.detector_report import calibrate
+
+    scores = list(np.linspace(0.0, 0.9, 1000))
+    threshold = calibrate([scores], target_fpr=0.01)
+    flagged = sum(score >= threshold for score in scores)
+    assert flagged <= 10 and threshold > 0.89 * 0.99
+    # Never below 0.5, and every frame size must meet the target.
+    assert calibrate([[0.1, 0.2]], 0.01) == 0.5
+    assert calibrate([scores, [0.95] * 10 + [0.0] * 990], 0.005) > 0.95
+
+
+def test_a_split_file_detector_records_its_threshold_and_what_it_trained_on(tmp_path):
+    import onnx
+
+    sets = write_gate_sets(tmp_path / "sets")
+    out = tmp_path / "run"
+    args = Namespace(data=None, sets=str(sets), out=str(out), epochs=3, batch_size=8, lr=3e-3, width=8, seed=0,
+                     scales=[32], scales_val=[32], hard_negative_repeat=1, hard_negative_score=0.3, cosine=True,
+                     flip=True)
+    assert train(args) == 0
+    log = [json.loads(line) for line in (out / "train.log").read_text().splitlines()]
+    assert {"threshold", "hard_negatives", "restored:brightness@3@32"} <= set(log[-1])
+    onnx_path = tmp_path / "detector.onnx"
+    assert export(Namespace(checkpoint=str(out / "detector.safetensors"), out=str(onnx_path))) == 0
+    meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
+    assert meta["crt.detector.train_tasks"] == "seen" and meta["crt.detector.train_styles"] == "fast-jitter"
+    assert 0.5 <= float(meta["crt.detector.threshold"]) <= 1.0

@@ -57,12 +57,12 @@ def test_shipped_detector_flags_the_four_it_can_see_and_passes_clean_frames(benc
     import onnxruntime as ort
 
     from crt_models.data import read_pairs
-    from crt_models.train_detector import load_image
+    from crt_models.detector_data import as_float, load_image
 
     session = ort.InferenceSession(str(MODELS / f"detector-{benchmark}.onnx"), providers=["CPUExecutionProvider"])
 
     def score(path) -> float:
-        return float(session.run(None, {"image": load_image(path)[None].numpy()})[0][0])
+        return float(session.run(None, {"image": as_float(load_image(path))[None].numpy()})[0][0])
 
     pairs = read_pairs(Path(__file__).parent / "frames" / benchmark)
     for p in pairs:

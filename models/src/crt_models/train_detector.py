@@ -5,9 +5,16 @@
     crt-detector export --checkpoint models/runs/detector-mw/detector.safetensors --out models/detector-metaworld.onnx
     crt-detector eval --model models/detector-metaworld.onnx --data models/data/mw-* [--out report.md]
 
-It trains on the same paired sets as the generator: every clean frame is a negative, every corrupted copy a
-positive labelled with its spec. The split is crt_models.data's (80/20 by episode across all the
-sets given, seeded), so the held-out numbers are on episodes the detector never saw.
+    crt-detector train --sets models/data/gate-metaworld/sets.json --out models/runs/gate-mw   # split file data
+    crt-detector eval --model models/detector-metaworld.onnx --sets models/data/gate-metaworld/sets.json \
+        --split test --out models/runs/gate-mw-test.md
+
+With ``--data`` it trains on the generator's paired sets: every clean frame is a negative, every
+corrupted copy a positive labelled with its spec, split 80/20 by episode. With ``--sets`` it takes
+the sets ``crt-dataset gate-sets`` made from a split file (``models/gate/*.toml``): trained on the
+train split, selected and calibrated on the dev split (tasks and render styles training never saw),
+and reported on the test split (other such tasks) once. Samples: :mod:`crt_models.detector_data`;
+rates, calibration and the report: :mod:`crt_models.detector_report`.
 
 ONNX contract (see services/crt-node/src/detector.rs): input ``image`` float32 [N,3,H,W] in [0,1],
 outputs ``score`` [N] and ``kind_logits`` [N,K], metadata ``crt.detector.kinds``.
@@ -27,67 +34,75 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from crt_models.data import clean_frame_key, load_rgb, read_split, to_tensor
 from crt_models.detector import MULTIPLE, CorruptionDetector, ExportWrapper
+from crt_models.detector_data import (
+    Sample,
+    as_float,
+    check_held_out,
+    from_gate_sets,
+    from_paired_sets,
+    load_image,
+    split_tasks_and_styles,
+)
+from crt_models.detector_report import TARGET_FPR, calibrate, held_out_table, rates
+
+SCORE_BATCH = 64
 
 
-def samples(roots: list[str], seed: int):
-    """(path, is_corrupted, kind) for train and validation: crt_models.data's one split rule."""
-    train, val = read_split(roots, 0.2, seed)
-    pairs = train + val
-    kinds = sorted({p.corruption for p in pairs})
-
-    def expand(subset):
-        # Each paired set carries its own copy of the clean frames: count every frame once.
-        cleans: dict[str, Path] = {}
-        for p in subset:
-            cleans.setdefault(clean_frame_key(p), p.clean)
-        negatives = [(path, 0.0, -1) for _, path in sorted(cleans.items())]
-        return negatives + [(p.corrupted, 1.0, kinds.index(p.corruption)) for p in subset]
-
-    return expand(train), expand(val), kinds
+def training_samples(args) -> tuple[list[Sample], list[Sample], list[str]]:
+    if args.sets:
+        check_held_out(args.sets)
+        train_set, kinds = from_gate_sets(args.sets, "train")
+        val_set, _ = from_gate_sets(args.sets, "dev", kinds)
+        return train_set, val_set, kinds
+    return from_paired_sets(args.data, args.seed)
 
 
-def load_image(path: Path) -> torch.Tensor:
-    image = load_rgb(path)
-    h, w = image.shape[:2]
-    return to_tensor(image[: h - h % MULTIPLE, : w - w % MULTIPLE])
+def load_cache(samples: list[Sample]) -> dict[Path, torch.Tensor]:
+    return {s.path: load_image(s.path) for s in samples}
 
 
 def train(args) -> int:
     torch.manual_seed(args.seed)
     random.seed(args.seed)
-    train_set, val_set, kinds = samples(args.data, args.seed)
+    train_set, val_set, kinds = training_samples(args)
     print(f"crt-detector: {len(train_set)} train / {len(val_set)} val images, kinds {kinds}", flush=True)
     model = CorruptionDetector(len(kinds), args.width)
     optimizer = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
-    # Clean frames are 1 in (kinds + 1): weight them up so a trivial "always corrupted" loses.
-    positive_share = sum(s[1] for s in train_set) / len(train_set)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=args.epochs) if args.cosine else None
+    # Clean frames are the minority: weight them up so a trivial "always corrupted" loses.
+    positive_share = sum(s.target for s in train_set) / len(train_set)
     pos_weight = torch.tensor((1 - positive_share) / positive_share)
-    cache = {path: load_image(path) for path, _, _ in train_set + val_set}
+    cache = load_cache(train_set + val_set)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log = (out / "train.log").open("a")
     rng = random.Random(args.seed)
     started = time.time()
     best = float("-inf")
+    negatives = [i for i, s in enumerate(train_set) if s.target == 0.0]
+    hard: list[int] = []
     for epoch in range(1, args.epochs + 1):
         model.train()
-        order = list(range(len(train_set)))
+        # Hard negatives (clean or pass-through frames the last epoch scored high) come again.
+        order = list(range(len(train_set))) + hard * args.hard_negative_repeat
         rng.shuffle(order)
         total = 0.0
         for start in range(0, len(order), args.batch_size):
             batch = [train_set[i] for i in order[start : start + args.batch_size]]
             # Same-size batches: frames of one set share a size; group by shape.
-            by_shape: dict[tuple, list] = {}
+            by_shape: dict[tuple, list[Sample]] = {}
             for item in batch:
-                by_shape.setdefault(tuple(cache[item[0]].shape), []).append(item)
+                by_shape.setdefault(tuple(cache[item.path].shape), []).append(item)
             optimizer.zero_grad()
             loss_sum = 0.0
             for items in by_shape.values():
-                images = rescale(torch.stack([cache[p] for p, _, _ in items]), rng.choice(args.scales))
-                target = torch.tensor([t for _, t, _ in items])
-                kind = torch.tensor([k for _, _, k in items])
+                images = rescale(as_float(torch.stack([cache[s.path] for s in items])), rng.choice(args.scales))
+                if args.flip and rng.random() < 0.5:
+                    # Mirrored scenes are scenes too; the paper's corruptions look the same mirrored.
+                    images = images.flip(-1)
+                target = torch.tensor([s.target for s in items])
+                kind = torch.tensor([s.kind for s in items])
                 logit, kind_logits = model(images)
                 loss = nn.functional.binary_cross_entropy_with_logits(logit, target, pos_weight=pos_weight)
                 if (kind >= 0).any():
@@ -96,41 +111,64 @@ def train(args) -> int:
                 loss_sum += float(loss.detach()) * len(items)
             optimizer.step()
             total += loss_sum
-        report = {}
-        for side in args.scales_val:
-            scores = evaluate_torch(model, val_set, kinds, cache, side=side)
-            report.update({f"{key}@{side}": value for key, value in scores.items()})
+        if scheduler:
+            scheduler.step()
+        if args.hard_negative_repeat:
+            scores = score_torch(model, [train_set[i] for i in negatives], cache)
+            hard = [i for i, score in zip(negatives, scores, strict=True) if score >= args.hard_negative_score]
+        report, threshold, quality = validate(model, val_set, cache, args)
         line = {
             "epoch": epoch,
-            "loss": total / len(train_set),
+            "loss": total / len(order),
             "elapsed_min": round((time.time() - started) / 60, 1),
+            "hard_negatives": len(hard),
+            "threshold": threshold,
             **report,
         }
         print(json.dumps(line), flush=True)
         log.write(json.dumps(line) + "\n")
         log.flush()
-        # Keep the epoch that is right at every validated size: its worst false-positive rate
-        # across sizes first (a detector firing on clean frames at one size makes the gate useless
-        # there), then its mean detection rate.
-        quality = selection_score(report)
         if quality <= best:
             continue
         best = quality
-        save_file(
-            model.state_dict(),
-            str(out / "detector.safetensors"),
-            metadata={
-                "kinds": ",".join(kinds),
-                "width": str(args.width),
-                "data": " ".join(args.data),
-                "epoch": str(epoch),
-                "selection": json.dumps(report),
-            },
-        )
+        metadata = {
+            "kinds": ",".join(kinds),
+            "width": str(args.width),
+            "data": args.sets or " ".join(args.data),
+            "epoch": str(epoch),
+            "selection": json.dumps(report),
+        }
+        if args.sets:
+            tasks, styles = split_tasks_and_styles(args.sets, "train")
+            metadata |= {"threshold": f"{threshold:.6f}", "train_tasks": ",".join(sorted(tasks)),
+                         "train_styles": ",".join(sorted(styles))}
+        save_file(model.state_dict(), str(out / "detector.safetensors"), metadata=metadata)
     return 0
 
 
-@torch.no_grad()
+def validate(model, val_set: list[Sample], cache, args) -> tuple[dict, float, float]:
+    """(rates at every validated size, the threshold, how good the epoch is: higher is better).
+
+    With --data: threshold 0.5, and the epoch's worst false-positive rate across sizes first (a
+    detector firing on clean frames at one size makes the gate useless there), then its mean
+    detection rate. With --sets: the threshold calibrated on these (dev) frames to TARGET_FPR at
+    every size, and the epoch's worst detection over the restore specs at that threshold."""
+    by_side = {side: score_torch(model, val_set, cache, side) for side in args.scales_val}
+    if not args.sets:
+        report = {}
+        for side, scores in by_side.items():
+            report.update({f"{key}@{side}": value for key, value in rates(val_set, scores, 0.5).items()})
+        return report, 0.5, selection_score(report)
+    clean = [i for i, s in enumerate(val_set) if s.target == 0.0 and s.spec == "clean"]
+    threshold = calibrate([[scores[i] for i in clean] for scores in by_side.values()], TARGET_FPR)
+    report = {}
+    for side, scores in by_side.items():
+        report.update({f"{key}@{side}": value for key, value in rates(val_set, scores, threshold).items()})
+    detections = [v for k, v in report.items() if k.startswith("detect:")]
+    # Ties (e.g. every spec at 1.0) go to the lower threshold: more room below the clean scores.
+    return report, threshold, min(detections) - 1e-3 * threshold
+
+
 def selection_score(report: dict) -> float:
     """Higher is better: 1 - worst false-positive rate, plus the mean detection rate over kinds and
     sizes (each in [0, 1]), so no false positives come first and detection second."""
@@ -147,24 +185,24 @@ def rescale(images: torch.Tensor, side: int) -> torch.Tensor:
     return torch.nn.functional.interpolate(images, size=(side, side), mode="bilinear", align_corners=False)
 
 
-def evaluate_torch(model, val_set, kinds, cache, threshold: float = 0.5, side: int | None = None) -> dict:
+@torch.no_grad()
+def score_torch(model, samples: list[Sample], cache, side: int | None = None) -> list[float]:
+    """P(corrupted) for each sample, in batches of one frame size."""
+    was_training = model.training
     model.eval()
-    scores = []
-    for path, _, _ in val_set:
-        image = cache[path][None]
-        logit, _ = model(rescale(image, side) if side else image)
-        scores.append(float(torch.sigmoid(logit)[0]))
-    return rates([(t, k) for _, t, k in val_set], scores, kinds, threshold)
-
-
-def rates(labels: list[tuple[float, int]], scores: list[float], kinds: list[str], threshold: float) -> dict:
-    """False-positive rate on clean frames and detection rate per corruption kind."""
-    clean = [s for (t, _), s in zip(labels, scores, strict=True) if t == 0]
-    result = {"clean_n": len(clean), "false_positive_rate": float(np.mean([s >= threshold for s in clean]))}
-    for index, kind in enumerate(kinds):
-        hits = [s >= threshold for (t, k), s in zip(labels, scores, strict=True) if t == 1 and k == index]
-        result[f"detect:{kind}"] = float(np.mean(hits)) if hits else None
-    return result
+    scores = [0.0] * len(samples)
+    by_shape: dict[tuple, list[int]] = {}
+    for i, s in enumerate(samples):
+        by_shape.setdefault(tuple(cache[s.path].shape), []).append(i)
+    for indices in by_shape.values():
+        for start in range(0, len(indices), SCORE_BATCH):
+            chunk = indices[start : start + SCORE_BATCH]
+            images = as_float(torch.stack([cache[samples[i].path] for i in chunk]))
+            logit, _ = model(rescale(images, side) if side else images)
+            for i, value in zip(chunk, torch.sigmoid(logit).tolist(), strict=True):
+                scores[i] = value
+    model.train(was_training)
+    return scores
 
 
 def export(args) -> int:
@@ -198,6 +236,10 @@ def export(args) -> int:
         "crt.hw_multiple_of": str(MULTIPLE),
         "crt.interface": "image float32 [N,3,H,W] in [0,1] -> score [N] (P corrupted), kind_logits [N,K]",
         "crt.training_data": meta.get("data", ""),
+        # A split-file detector: its dev-calibrated threshold and what it was trained on (the
+        # test keeps the held-out split disjoint from these).
+        **({"crt.detector.threshold": meta["threshold"], "crt.detector.train_tasks": meta["train_tasks"],
+            "crt.detector.train_styles": meta["train_styles"]} if "threshold" in meta else {}),
     }.items():
         graph.metadata_props.add(key=key, value=value)
     onnx.save(graph, args.out)
@@ -214,31 +256,49 @@ def export(args) -> int:
     return 0 if diff < 1e-4 else 1
 
 
+def onnx_scores(session, samples: list[Sample], side: int | None = None) -> list[float]:
+    scores = []
+    for start in range(0, len(samples), SCORE_BATCH):
+        chunk = samples[start : start + SCORE_BATCH]
+        by_shape: dict[tuple, list[int]] = {}
+        for i, s in enumerate(chunk):
+            by_shape.setdefault(tuple(load_image(s.path).shape), []).append(i)
+        out = [0.0] * len(chunk)
+        for indices in by_shape.values():
+            images = as_float(torch.stack([load_image(chunk[i].path) for i in indices]))
+            images = rescale(images, side) if side else images
+            (score, _) = session.run(None, {"image": images.numpy()})
+            for i, value in zip(indices, score.tolist(), strict=True):
+                out[i] = float(value)
+        scores += out
+    return scores
+
+
 def evaluate_onnx(args) -> int:
     import onnxruntime as ort
 
     session = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
-    kinds = session.get_modelmeta().custom_metadata_map["crt.detector.kinds"].split(",")
-    train_set, val_set, data_kinds = samples(args.data, args.seed)
+    metadata = session.get_modelmeta().custom_metadata_map
+    if args.sets:
+        return evaluate_held_out(args, session, metadata)
+    kinds = metadata["crt.detector.kinds"].split(",")
+    train_set, val_set, data_kinds = from_paired_sets(args.data, args.seed)
     scored = val_set if args.split == "val" else train_set + val_set
-    labels, scores = [], []
-    for path, target, kind in scored:
-        (score, _) = session.run(None, {"image": load_image(path)[None].numpy()})
-        labels.append((target, kinds.index(data_kinds[kind]) if kind >= 0 else -1))
-        scores.append(float(score[0]))
-    result = rates(labels, scores, kinds, args.threshold)
+    scores = onnx_scores(session, scored)
+    threshold = args.threshold if args.threshold is not None else 0.5
+    result = rates(scored, scores, threshold)
     lines = [
-        (f"Held-out frames (the 20 % validation episodes) of {' '.join(args.data)}; threshold {args.threshold}."
+        (f"Held-out frames (the 20 % validation episodes) of {' '.join(args.data)}; threshold {threshold}."
          if args.split == "val" else
-         f"Every frame of the independent test set {' '.join(args.data)}; threshold {args.threshold}."),
+         f"Every frame of the independent test set {' '.join(args.data)}; threshold {threshold}."),
         f"Command: `crt-detector eval --model {args.model} --data {' '.join(args.data)}"
         + (" --split all`" if args.split == "all" else "`"),
         "",
         "| frames | detection rate | n |",
         "|---|---|---|",
     ]
-    for index, kind in enumerate(kinds):
-        n = sum(1 for t, k in labels if t == 1 and k == index)
+    for kind in kinds:
+        n = sum(1 for s in scored if s.spec == kind and kind in data_kinds)
         if n:
             lines.append(f"| {kind} | {result[f'detect:{kind}']:.3f} | {n} |")
     lines.append(f"| clean (false-positive rate) | {result['false_positive_rate']:.3f} | {result['clean_n']} |")
@@ -249,11 +309,47 @@ def evaluate_onnx(args) -> int:
     return 0
 
 
+def evaluate_held_out(args, session, metadata: dict) -> int:
+    """One split of a sets.json (the test split: once per shipped detector), at every --side."""
+    check_held_out(args.sets)
+    trained_on = set(filter(None, metadata.get("crt.detector.train_tasks", "").split(",")))
+    tasks, _ = split_tasks_and_styles(args.sets, args.split)
+    if trained_on & tasks:
+        raise SystemExit(f"crt-detector: {args.model} was trained on {sorted(trained_on & tasks)}, "
+                         f"which split {args.split} holds out")
+    threshold = args.threshold if args.threshold is not None else float(metadata.get("crt.detector.threshold", 0.5))
+    samples, _ = from_gate_sets(args.sets, args.split)
+    sides = args.side or [None]
+    parts, numbers = [], {}
+    for side in sides:
+        scores = onnx_scores(session, samples, side)
+        size = f"{side}²" if side else "the sets' own size"
+        table, numbers[str(side or "native")] = held_out_table(samples, scores, threshold,
+                                                               f"Split {args.split}, frames at {size}")
+        parts.append(table)
+    head = (f"Command: `crt-detector eval --model {args.model} --sets {args.sets} --split {args.split}"
+            + "".join(f" --side {side}" for side in args.side or []) + "`\n\n")
+    report = head + "\n".join(parts)
+    print(report)
+    if args.out:
+        Path(args.out).write_text(report)
+        Path(args.out).with_suffix(".json").write_text(json.dumps(numbers, indent=1, sort_keys=True) + "\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="crt-detector", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train")
-    t.add_argument("--data", nargs="+", required=True, help="paired-set directories")
+    source = t.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data", nargs="+", help="paired-set directories (split 80/20 by episode)")
+    source.add_argument("--sets", help="sets.json of crt-dataset gate-sets (train, dev and test splits)")
+    t.add_argument("--hard-negative-repeat", type=int, default=0,
+                   help="repeat clean/pass-through frames the last epoch scored high this many extra times")
+    t.add_argument("--hard-negative-score", type=float, default=0.3)
+    t.add_argument("--cosine", action="store_true", help="cosine learning-rate decay over the epochs")
+    t.add_argument("--flip", action="store_true", help="mirror half the batches left-right")
+    t.add_argument("--threads", type=int, default=1)
     t.add_argument("--out", required=True)
     t.add_argument("--epochs", type=int, default=8)
     t.add_argument("--batch-size", type=int, default=16)
@@ -277,14 +373,18 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--out", required=True)
     v = sub.add_parser("eval")
     v.add_argument("--model", required=True)
-    v.add_argument("--data", nargs="+", required=True)
-    v.add_argument("--threshold", type=float, default=0.5)
+    source = v.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data", nargs="+")
+    source.add_argument("--sets", help="sets.json of crt-dataset gate-sets; score --split (dev or test)")
+    v.add_argument("--threshold", type=float, help="default: the model's calibrated threshold, else 0.5")
+    v.add_argument("--side", type=int, action="append", help="score the frames resized to this side (repeatable)")
     v.add_argument("--seed", type=int, default=0)
-    v.add_argument("--split", choices=["val", "all"], default="val",
-                   help="val: the validation side of the seeded split; all: every frame (an independent test set)")
+    v.add_argument("--split", choices=["val", "all", "dev", "test"], default="val",
+                   help="--data: val, the validation side of the seeded split, or all, every frame (an "
+                        "independent test set); --sets: the split to score")
     v.add_argument("--out")
     args = parser.parse_args(argv)
-    torch.set_num_threads(1)
+    torch.set_num_threads(getattr(args, "threads", 1))
     return {"train": train, "export": export, "eval": evaluate_onnx}[args.command](args)
 
 

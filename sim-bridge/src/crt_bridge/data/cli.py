@@ -4,6 +4,7 @@
     crt-dataset metaworld OUT --benchmark mt50 --episodes 1            # every MT50 task, paper's 480²
     crt-dataset libero OUT --task 0 --episodes 2 --steps 120            # LIBERO-10, 360², both cameras
     crt-dataset pair OUT OUT-lines50 --corruption horizontal-lines:0.5 --seed 7
+    crt-dataset gate-sets models/gate/metaworld.toml OUT                 # the detector's data (split file)
     crt-dataset synthetic OUT --episodes 5 --steps 8 --size 32          # procedural frames, no simulator
 
 The clean set's layout is in :mod:`crt_bridge.data.clean_set`, the recorders in
@@ -34,6 +35,7 @@ from crt_bridge.data.pairs import build_pairs
 from crt_bridge.data.recorders import record_libero, record_metaworld
 from crt_bridge.data.synthetic import record_synthetic
 from crt_bridge.logs import setup_logging
+from crt_bridge.sim.render_styles import STYLES
 
 log = logging.getLogger("crt-dataset")
 
@@ -48,6 +50,9 @@ def _parser() -> argparse.ArgumentParser:
     mw.add_argument("--task", action="append", default=[], help="MT50 task name (repeatable)")
     mw.add_argument("--benchmark", choices=("mt50",), help="every MT50 task")
     mw.add_argument("--max-attempts", type=int, default=5, help="give up after episodes x this many tries per task")
+    mw.add_argument("--render-style", default="fast", choices=sorted(STYLES),
+                    help="render quality and light/camera jitter (crt_bridge.sim.render_styles)")
+    mw.add_argument("--keep-failed", action="store_true", help="keep episodes the expert failed too")
     lib = sub.add_parser("libero", help="clean frames of LIBERO-10 scenes under a scripted workspace sweep")
     lib.add_argument("out", type=Path)
     lib.add_argument("--task", action="append", type=int, default=[], help="LIBERO-10 task index (default: all 10)")
@@ -66,6 +71,10 @@ def _parser() -> argparse.ArgumentParser:
     synth.add_argument("--steps", type=int, default=8, help="frames per episode")
     synth.add_argument("--size", type=int, default=64)
     synth.add_argument("--seed", type=int, default=0)
+    gate = sub.add_parser("gate-sets", help="the corruption detector's clean and paired sets from a split file")
+    gate.add_argument("split", type=Path, help="split file, e.g. models/gate/metaworld.toml")
+    gate.add_argument("out", type=Path)
+    gate.add_argument("--corruption-seed", type=int, default=0)
     pair = sub.add_parser("pair", help="corrupt a clean set through crt-corrupt into a paired set")
     pair.add_argument("clean", type=Path)
     pair.add_argument("out", type=Path)
@@ -83,6 +92,12 @@ def main(argv: list[str] | None = None) -> int:
             count = build_pairs(args.clean, args.out, spec=args.corruption, seed=args.seed, binary=args.crt_corrupt)
             print(json.dumps({"pairs": count, "out": str(args.out)}))
             return 0
+        if args.command == "gate-sets":
+            from crt_bridge.data.gate_sets import build_gate_sets
+
+            plans = build_gate_sets(args.split, args.out, corruption_seed=args.corruption_seed)
+            print(json.dumps({"paired_sets": len(plans), "out": str(args.out)}))
+            return 0
         if args.command == "synthetic":
             writer = record_synthetic(args.out, episodes=args.episodes, steps=args.steps, size=args.size,
                                       seed=args.seed)
@@ -97,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
             from crt_bridge.sim import resolve_tasks
 
             writer = record_metaworld(args.out, resolve_tasks(args.task, args.benchmark), **common,
-                                      max_steps=args.max_steps, max_attempts=args.max_attempts)
+                                      max_steps=args.max_steps, max_attempts=args.max_attempts,
+                                      render_style=args.render_style, keep_failed=args.keep_failed)
         else:
             writer = record_libero(args.out, args.task or list(range(10)), **common, steps=args.steps)
         print(json.dumps({"episodes": writer.kept, "images": writer.images, "out": str(args.out)}))

@@ -22,13 +22,14 @@ from crt_bridge.sim.seeds import refuse_test_seed
 log = logging.getLogger("crt-dataset")
 
 
-def expert_episode(sim, expert, episode: int, max_steps: int) -> Episode:
-    """One Meta-World episode under the scripted expert, every observation's images and state kept."""
+def expert_episode(sim, expert, episode: int, max_steps: int, every: int = 1) -> Episode:
+    """One Meta-World episode under the scripted expert, every observation's state kept and the
+    images of every ``every``-th step (the others are not rendered: ``{}``)."""
     obs = sim.reset(episode)
     images, states = [obs.images], [list(obs.state)]
     success = False
-    for _ in range(max_steps):
-        obs = sim.step(expert.action(sim.task, obs.state))
+    for step in range(1, max_steps + 1):
+        obs = sim.step(expert.action(sim.task, obs.state), render=step % every == 0)
         images.append(obs.images)
         states.append(list(obs.state))
         if obs.success:
@@ -36,7 +37,8 @@ def expert_episode(sim, expert, episode: int, max_steps: int) -> Episode:
             break
         if obs.truncated:
             break
-    return Episode(sim.task, sim.instruction, episode, images, success, {"variation": sim.variation}, states)
+    info = {"variation": sim.variation} | ({"render_style": sim.style_draw} if sim.style_draw else {})
+    return Episode(sim.task, sim.instruction, episode, images, success, info, states)
 
 
 def record_metaworld(
@@ -51,18 +53,24 @@ def record_metaworld(
     every: int = 1,
     max_steps: int | None = None,
     max_attempts: int = 5,
+    render_style: str = "fast",
+    keep_failed: bool = False,
 ) -> CleanSetWriter:
+    """``keep_failed``: keep episodes the expert failed too (their frames are as clean; the
+    detector's data wants every scene, and some MT50 experts rarely succeed)."""
     from crt_bridge.sim.expert import MetaWorldExpert
     from crt_bridge.sim.metaworld import MetaWorldSim
 
     refuse_test_seed(seed, "crt-dataset metaworld")
     expert = MetaWorldExpert()
-    writer = CleanSetWriter(out, set_meta("metaworld", "metaworld.policies scripted expert, successful episodes only",
-                                          tasks, width, height, cameras or ["corner2"], seed, every))
+    source = "metaworld.policies scripted expert, " + ("every episode" if keep_failed else "successful episodes only")
+    meta = set_meta("metaworld", source, tasks, width, height, cameras or ["corner2"], seed, every)
+    writer = CleanSetWriter(out, meta | {"render_style": render_style})
     episode_id = 0
     try:
         for task in tasks:
-            sim = MetaWorldSim(task.removeprefix("metaworld/"), seed=seed, width=width, height=height, cameras=cameras)
+            sim = MetaWorldSim(task.removeprefix("metaworld/"), seed=seed, width=width, height=height, cameras=cameras,
+                               render_style=render_style)
             try:
                 kept = 0
                 attempts = 0
@@ -72,10 +80,10 @@ def record_metaworld(
                             f"{task}: the expert succeeded in only {kept} of {attempts} episodes; "
                             f"raise --max-steps or --max-attempts"
                         )
-                    episode = expert_episode(sim, expert, episode_id, max_steps or sim.max_steps)
+                    episode = expert_episode(sim, expert, episode_id, max_steps or sim.max_steps, every)
                     attempts += 1
                     episode_id += 1
-                    if episode.success:
+                    if episode.success or keep_failed:
                         writer.keep(episode, seed, every)
                         kept += 1
                     else:
@@ -126,17 +134,21 @@ def record_libero(
     cameras: list[str] | None,
     steps: int,
     every: int = 1,
+    render_style: str | None = None,
+    first_episode: int = 0,
 ) -> CleanSetWriter:
+    """``first_episode``: the first episode id (and so init state, ``episode mod 50``)."""
     from crt_bridge.sim.libero import CAMERAS, LiberoSim
 
     refuse_test_seed(seed, "crt-dataset libero")
     meta = set_meta("libero_10", "suite init states + seeded scripted workspace sweep (not task demonstrations)",
                     [f"libero_10/{index}" for index in indices], width, height, cameras or list(CAMERAS), seed, every)
-    writer = CleanSetWriter(out, meta | {"steps": steps})
-    episode_id = 0
+    writer = CleanSetWriter(out, meta | {"steps": steps} | ({"render_style": render_style} if render_style else {}))
+    episode_id = first_episode
     try:
         for index in indices:
-            sim = LiberoSim(str(index), seed=seed, width=width, height=height, cameras=cameras)
+            sim = LiberoSim(str(index), seed=seed, width=width, height=height, cameras=cameras,
+                            render_style=render_style)
             try:
                 for _ in range(episodes):
                     obs = sim.reset(episode_id)
@@ -146,7 +158,8 @@ def record_libero(
                         obs = sim.step(motion.action(obs.state))
                         images.append(obs.images)
                         states.append(list(obs.state))
-                    info = {"init_state": sim.init_state_index}
+                    info = {"init_state": sim.init_state_index} | (
+                        {"render_style": sim.style_draw} if sim.style_draw else {})
                     writer.keep(Episode(sim.task, sim.instruction, episode_id, images, obs.success, info, states),
                                 seed, every)
                     episode_id += 1

@@ -23,6 +23,9 @@ works the same, since only ``benchmark.get_benchmark_dict``, ``get_libero_path``
   settings: 4x multisampling, shadows, reflections); ``"fast"`` turns those three off (what
   Meta-World renders with). The frames differ (antialiasing), so a model trained on one should be
   fed that one; sim-bridge/README.md has the PSNR between them and the speed of each.
+- Render style (``render_style``, :mod:`crt_bridge.sim.render_styles`, for the corruption
+  detector's data): its quality, and its light and camera jitter drawn per episode; styles that
+  supersample are refused (robosuite renders its observations at the camera size).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import numpy as np
 
 from crt_bridge.sim import Observation
 from crt_bridge.sim.gl import configure_gl
+from crt_bridge.sim.render_styles import STYLE_SALT, StyleJitter, style_named
 
 configure_gl()  # before anything imports mujoco
 
@@ -156,6 +160,7 @@ class LiberoSim:
         max_steps: int = DEFAULT_MAX_STEPS,
         render_quality: str = DEFAULT_RENDER_QUALITY,
         stock_env: bool = False,
+        render_style: str | None = None,
     ):
         suite = load_suite()
         try:
@@ -168,6 +173,12 @@ class LiberoSim:
         unknown = [camera for camera in self.cameras if camera not in CAMERAS]
         if unknown:
             raise ValueError(f"unknown camera(s) {unknown}; LIBERO cameras are: {', '.join(CAMERAS)}")
+        self.render_style = style_named(render_style) if render_style else None
+        if self.render_style is not None:
+            if self.render_style.supersample != 1:
+                raise ValueError(f"render style {render_style!r} supersamples, which LIBERO's renders cannot")
+            render_quality = self.render_style.quality
+        self.style_draw: dict = {}
         if render_quality not in RENDER_QUALITIES:
             known = ", ".join(RENDER_QUALITIES)
             raise ValueError(f"unknown render quality {render_quality!r}; expected one of: {known}")
@@ -205,6 +216,14 @@ class LiberoSim:
         apply_render_quality(self._env, self.render_quality, self._buffer)
         self._make_current()
         obs = self._env.set_init_state(self._init_states[self.init_state_index])
+        if self.render_style is not None and self.render_style.jitters:
+            # The hard reset made a new model: jitter it around its own lights and cameras, then
+            # render the first observation again with the jitter on.
+            jitter = StyleJitter(self._env.env.sim.model._model, self.render_style,
+                                 [CAMERAS[camera] for camera in self.cameras])
+            self.style_draw = jitter.apply(np.random.default_rng([self.seed, episode, STYLE_SALT]))
+            self._env._update_observables(force=True)
+            obs = self._env.env._get_observations()
         self._steps = 0
         return self._observation(obs, 0.0, False, {"init_state": self.init_state_index})
 

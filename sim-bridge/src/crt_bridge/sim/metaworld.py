@@ -7,7 +7,9 @@
   instead, ``(seed, k)``: variation ``k`` of ``MT1(task, seed)``, so its scenes are distinct.
 - Rendering: our own ``mujoco.Renderer`` per size with the CPU fast-render settings (no
   multisampling, no shadows, no reflections: ~10x faster than the default). The ``corner*``
-  cameras come out rolled 180°; they are turned upright here.
+  cameras come out rolled 180°; they are turned upright here. ``render_style`` (one of
+  :data:`~crt_bridge.sim.render_styles.STYLES`, default ``fast``) renders other qualities and
+  jitters lights and camera per episode, for the corruption detector's data.
 - State: the full 39-float Meta-World observation (hand xyz, gripper, object poses, previous
   frame's copy, goal), because the scripted experts in ``metaworld.policies`` need it.
 """
@@ -18,6 +20,15 @@ import numpy as np
 
 from crt_bridge.sim import Observation, episode_rng
 from crt_bridge.sim.gl import configure_gl
+from crt_bridge.sim.render_styles import (
+    DEFAULT_STYLE,
+    STYLE_SALT,
+    STYLES,
+    RenderStyle,
+    StyleJitter,
+    downsample,
+    style_named,
+)
 
 configure_gl()  # before anything imports mujoco
 
@@ -45,15 +56,20 @@ def needs_flip(camera: str) -> bool:
 
 
 class FastRenderer:
-    """Renders named cameras of one MuJoCo model with the fast CPU settings."""
+    """Renders named cameras of one MuJoCo model with the fast CPU settings, or with another
+    style's quality and supersampling (:mod:`crt_bridge.sim.render_styles`)."""
 
-    def __init__(self, model, data, width: int, height: int):
+    def __init__(self, model, data, width: int, height: int, style: RenderStyle = STYLES[DEFAULT_STYLE]):
         import mujoco
 
         self._mujoco = mujoco
         self._data = data
+        self._fast = style.quality == "fast"
+        self._supersample = style.supersample
+        width, height = width * style.supersample, height * style.supersample
         # Read when the GL context is made: must be set before the Renderer exists.
-        model.vis.quality.offsamples = 0
+        if self._fast:
+            model.vis.quality.offsamples = 0
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
             model.vis.global_.offwidth = max(width, model.vis.global_.offwidth)
             model.vis.global_.offheight = max(height, model.vis.global_.offheight)
@@ -62,9 +78,10 @@ class FastRenderer:
     def render(self, camera: str) -> np.ndarray:
         flags = self._renderer.scene.flags
         self._renderer.update_scene(self._data, camera=camera)
-        flags[self._mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        flags[self._mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        image = self._renderer.render()
+        if self._fast:
+            flags[self._mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            flags[self._mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        image = downsample(self._renderer.render(), self._supersample)
         if needs_flip(camera):
             image = image[::-1, ::-1]
         return np.ascontiguousarray(image)
@@ -85,6 +102,7 @@ class MetaWorldSim:
         height: int = 224,
         cameras: list[str] | None = None,
         max_steps: int | None = None,
+        render_style: str = DEFAULT_STYLE,
     ):
         envs = _all_envs()
         if name not in envs:
@@ -106,8 +124,11 @@ class MetaWorldSim:
         unknown = [camera for camera in self.cameras if camera not in available]
         if unknown:
             raise ValueError(f"unknown camera(s) {unknown} for {name}; available: {', '.join(available)}")
-        self._renderer = FastRenderer(self._env.model, self._env.data, width, height)
+        self.render_style = style_named(render_style)
+        self._renderer = FastRenderer(self._env.model, self._env.data, width, height, self.render_style)
+        self._jitter = StyleJitter(self._env.model, self.render_style, list(self.cameras))
         self.variation: int | None = None
+        self.style_draw: dict = {}
 
     def reset(self, episode: int, scene: tuple[int, int] | None = None) -> Observation:
         if scene is None:
@@ -123,17 +144,20 @@ class MetaWorldSim:
                                  f"(0-{len(tasks) - 1})")
         self._env.set_task(tasks[self.variation])
         state, _ = self._env.reset()
+        self.style_draw = self._jitter.apply(np.random.default_rng([self.seed, episode, STYLE_SALT]))
         # The placement this variation put the object (and goal) at: what makes a scene a scene.
         placement = [float(v) for v in self._env._last_rand_vec]
         return Observation(images=self._render(), state=state, info={"variation": self.variation, "scene": placement})
 
-    def step(self, action: np.ndarray) -> Observation:
+    def step(self, action: np.ndarray, render: bool = True) -> Observation:
+        """One control step; ``render=False`` skips the cameras (images is then empty), for data
+        collectors that keep only some steps' frames."""
         action = np.asarray(action, dtype=np.float32)
         if action.shape != (self.action_dim,):
             raise ValueError(f"Meta-World takes a {self.action_dim}-float action, got shape {action.shape}")
         state, reward, _, truncated, info = self._env.step(np.clip(action, -1.0, 1.0))
         return Observation(
-            images=self._render(),
+            images=self._render() if render else {},
             state=state,
             reward=float(reward),
             success=bool(info.get("success", 0.0)),

@@ -1,0 +1,166 @@
+"""The corruption detector's data from a split file (``models/gate/*.toml``): ``crt-dataset gate-sets``.
+
+    crt-dataset gate-sets models/gate/metaworld.toml models/data/gate-metaworld
+
+A split file names, for each split (train, dev, test), its tasks, its render styles
+(:mod:`crt_bridge.sim.render_styles`), its scene seed and episodes per task, and which corruptions
+its frames get. For every (split, style[, group]) this records one clean set and pairs it through
+``crt-corrupt --pairs`` with each corruption of that split, then writes ``OUT/sets.json``: one line
+per paired set with its split, style, tasks, spec and label, which ``crt-detector`` trains and
+evaluates from. Labels: ``restore`` for the paper's five (what the CRT was trained on, the
+detector's positives), ``pass`` for corruptions the gate is to leave alone (labelled clean).
+
+The split rule is checked before anything is rendered (:func:`check_split`): no task and no render
+style of the test split may appear in training, and dev shares no task with either. Done sets are
+kept (a ``DONE`` marker), so a stopped run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import tomllib
+import zlib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from crt_bridge.data.pairs import build_pairs
+
+log = logging.getLogger("crt-dataset")
+
+SETS = "sets.json"
+DONE = "DONE"
+SPLITS = ("train", "dev", "test")
+
+
+@dataclass(frozen=True)
+class PairedSetPlan:
+    split: str
+    style: str
+    tasks: tuple[str, ...]
+    spec: str
+    label: str  # "restore" | "pass"
+    clean: str  # the clean set's folder, relative to OUT
+    path: str  # the paired set's folder, relative to OUT
+    seed: int
+    # Reported apart from the split's own styles (the closed loop's style in the test split).
+    loop_style: bool = False
+
+
+class SplitError(ValueError):
+    """A split file that would let a held-out task or style into training."""
+
+
+def load_split(path: Path) -> dict:
+    return tomllib.loads(Path(path).read_text())
+
+
+def check_split(split: dict) -> None:
+    """Raises :class:`SplitError` when splits share tasks, or test shares a style with training."""
+    tasks = {name: set(split[name]["tasks"]) for name in SPLITS}
+    for a, b in (("train", "dev"), ("train", "test"), ("dev", "test")):
+        shared = tasks[a] & tasks[b]
+        if shared:
+            raise SplitError(f"splits {a} and {b} share tasks: {', '.join(sorted(shared))}")
+    for held in ("dev", "test"):
+        shared = set(split[held]["styles"]) & set(split["train"]["styles"])
+        if shared:
+            raise SplitError(f"split {held} shares render styles with train: {', '.join(sorted(shared))}")
+
+
+def slug(spec: str) -> str:
+    return spec.replace(":", "_").replace("@", "-").replace(",", "+")
+
+
+def plan(split: dict) -> list[PairedSetPlan]:
+    """Every paired set the split file asks for, in the order they are made."""
+    check_split(split)
+    corruptions = split["corruptions"]
+    plans = []
+    for name in SPLITS:
+        part = split[name]
+        styles = [(style, False) for style in part["styles"]]
+        if part.get("loop_style"):
+            styles.append((part["loop_style"], True))
+        for style, loop in styles:
+            if name == "train":
+                groups = part.get("groups", 1)
+                for group in range(groups):
+                    tasks = tuple(part["tasks"][group::groups])
+                    # Group g takes entries g, g + groups, ... of each kind's list of severities.
+                    specs = [(spec, "restore") for kind in corruptions["train"] for spec in kind[group::groups]]
+                    specs += [(spec, "pass") for kind in corruptions["pass_through_train"]
+                              for spec in kind[group::groups]]
+                    clean = f"{name}/{style}-g{group}/clean"
+                    plans += [PairedSetPlan(name, style, tasks, spec, label, clean,
+                                            f"{name}/{style}-g{group}/{slug(spec)}", part["seed"])
+                              for spec, label in specs]
+            else:
+                specs = [(spec, "restore") for spec in corruptions["paper"]]
+                if name == "test":
+                    specs += [(spec, "pass") for spec in corruptions["pass_through_test"]]
+                clean = f"{name}/{style}/clean"
+                plans += [PairedSetPlan(name, style, tuple(part["tasks"]), spec, label, clean,
+                                        f"{name}/{style}/{slug(spec)}", part["seed"], loop)
+                          for spec, label in specs]
+    return plans
+
+
+def _record_clean(split: dict, item: PairedSetPlan, out: Path) -> None:
+    from crt_bridge.data.recorders import record_libero, record_metaworld
+
+    folder = out / item.clean
+    if (folder / DONE).exists():
+        return
+    if folder.exists():
+        shutil.rmtree(folder)  # a run stopped mid-set: start that set again
+    part = split[item.split]
+    log.info("gate-sets: recording %s (%d tasks)", item.clean, len(item.tasks))
+    common = {"episodes": part["episodes"], "seed": item.seed, "width": split["size"], "height": split["size"],
+              "cameras": split["cameras"], "every": split["every"], "render_style": item.style}
+    if split["benchmark"] == "metaworld":
+        record_metaworld(folder, list(item.tasks), **common, max_steps=split["max_steps"], keep_failed=True)
+    elif split["benchmark"] == "libero_10":
+        # LIBERO's scenes are its init states (episode id mod 50): each split starts at its own.
+        indices = [int(task.removeprefix("libero_10/")) for task in item.tasks]
+        record_libero(folder, indices, **common, steps=split["steps"], first_episode=part["first_episode"])
+    else:
+        raise ValueError(f"gate-sets: benchmark {split['benchmark']!r} is not supported (metaworld, libero_10)")
+    (folder / DONE).write_text("")
+
+
+def corruption_seed(item: PairedSetPlan, base: int) -> int:
+    """Each paired set's own seed: clean sets reuse episode ids, so one seed for all would give
+    frames of different sets the same draws."""
+    return (base * 1_000_003 + zlib.crc32(item.path.encode())) % 2**32
+
+
+def _pair(item: PairedSetPlan, out: Path, base_seed: int) -> None:
+    folder = out / item.path
+    if (folder / DONE).exists():
+        return
+    if folder.exists():
+        shutil.rmtree(folder)
+    build_pairs(out / item.clean, folder, spec=item.spec, seed=corruption_seed(item, base_seed))
+    (folder / DONE).write_text("")
+
+
+def build_gate_sets(split_path: Path, out: Path, *, corruption_seed: int = 0) -> list[PairedSetPlan]:
+    split = load_split(split_path)
+    plans = plan(split)
+    out.mkdir(parents=True, exist_ok=True)
+    for item in plans:
+        _record_clean(split, item, out)
+        _pair(item, out, corruption_seed)
+    with open(out / SETS, "w") as handle:
+        for item in plans:
+            handle.write(json.dumps(asdict(item), sort_keys=True) + "\n")
+    (out / "split.toml").write_text(Path(split_path).read_text())
+    return plans
+
+
+def read_sets(path: Path) -> list[PairedSetPlan]:
+    """The paired sets a ``sets.json`` lists (paths relative to its folder)."""
+    rows = [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    return [PairedSetPlan(**(row | {"tasks": tuple(row["tasks"])})) for row in rows]
