@@ -104,6 +104,10 @@ def plan(split: dict) -> list[PairedSetPlan]:
                 plans += [PairedSetPlan(name, style, tuple(part["tasks"]), spec, label, clean,
                                         f"{name}/{style}/{slug(spec)}", part["seed"], loop)
                           for spec, label in specs]
+    paths = [item.path for item in plans]
+    repeated = sorted({path for path in paths if paths.count(path) > 1})
+    if repeated:
+        raise SplitError(f"the split file asks for these paired sets twice: {', '.join(repeated)}")
     return plans
 
 

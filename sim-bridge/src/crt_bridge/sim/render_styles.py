@@ -9,6 +9,7 @@ camera, drawn from the episode's own generator, so any frame can be rendered aga
 
 - ``fast``: the closed loop's renderer (no shadows, reflections or multisampling), no jitter.
 - ``fast-jitter``: the same with mild light and camera jitter.
+- ``fast-wide``: the same with wider light (and tint) and camera jitter, short of ``relit``'s.
 - ``default``: MuJoCo's default quality (shadows, reflections, 4x multisampling), mild jitter.
 - ``default-plain``: default quality, no jitter (the LIBERO closed loop's frames).
 - ``supersampled``: default quality rendered at 4x the side and area-averaged down, as a
@@ -51,6 +52,7 @@ STYLES = {
     for style in (
         RenderStyle("fast", "fast"),
         RenderStyle("fast-jitter", "fast", light=0.15, tint=0.03, camera_m=0.01, camera_deg=1.0),
+        RenderStyle("fast-wide", "fast", light=0.3, tint=0.07, camera_m=0.02, camera_deg=2.0),
         RenderStyle("default", "default", light=0.15, tint=0.03, camera_m=0.01, camera_deg=1.0),
         RenderStyle("default-plain", "default"),
         RenderStyle("supersampled", "default", supersample=4, light=0.15, tint=0.03, camera_m=0.01, camera_deg=1.0),
