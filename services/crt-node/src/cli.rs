@@ -15,12 +15,17 @@ pub enum GateMode {
     Blend,
 }
 
+/// `--gate detect`'s threshold when neither `--threshold` nor the detector's metadata gives one.
+pub const DEFAULT_THRESHOLD: f32 = 0.5;
+
 impl Args {
-    pub fn gate(&self) -> Gate {
+    /// The gate; `calibrated` is the detector's own threshold (its metadata), which `--threshold`
+    /// overrides.
+    pub fn gate(&self, calibrated: Option<f32>) -> Gate {
         match self.gate {
             GateMode::Always => Gate::Always,
             GateMode::Detect => Gate::Detect {
-                threshold: self.threshold,
+                threshold: self.threshold.or(calibrated).unwrap_or(DEFAULT_THRESHOLD),
             },
             GateMode::Blend => Gate::Blend,
         }
@@ -69,8 +74,10 @@ pub struct Args {
     pub detector: Option<PathBuf>,
 
     /// `--gate detect`: images scoring at or above this are restored, the rest pass untouched.
-    #[arg(long, default_value_t = 0.5)]
-    pub threshold: f32,
+    /// Default: the threshold the detector was calibrated to (metadata `crt.detector.threshold`),
+    /// else 0.5.
+    #[arg(long)]
+    pub threshold: Option<f32>,
 
     /// Node name in hops and in the health key robot/health/<name>.
     #[arg(long, default_value = "crt-node")]
@@ -78,4 +85,28 @@ pub struct Args {
 
     #[command(flatten)]
     pub bus: BusArgs,
+}
+
+#[cfg(test)]
+mod gate_tests {
+    use super::*;
+
+    fn args(extra: &[&str]) -> Args {
+        let base = ["crt-node", "--model", "m.onnx", "--gate", "detect"];
+        Args::try_parse_from(base.iter().chain(extra)).unwrap()
+    }
+
+    #[test]
+    fn the_threshold_is_the_flag_then_the_detectors_calibration_then_one_half() {
+        let threshold = |gate| match gate {
+            Gate::Detect { threshold } => threshold,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(
+            threshold(args(&["--threshold", "0.7"]).gate(Some(0.95))),
+            0.7
+        );
+        assert_eq!(threshold(args(&[]).gate(Some(0.95))), 0.95);
+        assert_eq!(threshold(args(&[]).gate(None)), DEFAULT_THRESHOLD);
+    }
 }

@@ -4,7 +4,8 @@
 //! like the generator's (fixed or dynamic H, W); an output `score` `[N]` or `[N, 1]`: the
 //! probability that the image is corrupted; optionally an output `kind_logits` `[N, K]` with the
 //! class names in metadata `crt.detector.kinds` (comma-separated, K of them), naming the
-//! corruption it saw.
+//! corruption it saw; optionally metadata `crt.detector.threshold`, the threshold calibrated on
+//! held-out scenes, which `--gate detect` uses unless `--threshold` is given.
 
 use std::path::Path;
 
@@ -31,6 +32,19 @@ pub struct Detector {
     pub input_size: InputSize,
     pub id: String,
     pub sha256: String,
+    /// The threshold it was calibrated to (metadata `crt.detector.threshold`), if any.
+    pub calibrated_threshold: Option<f32>,
+}
+
+/// Metadata `crt.detector.threshold`: absent is fine, anything but a number in [0, 1] is refused.
+pub fn calibrated_threshold(value: Option<&str>) -> Result<Option<f32>> {
+    let Some(text) = value else {
+        return Ok(None);
+    };
+    match text.trim().parse::<f32>() {
+        Ok(threshold) if (0.0..=1.0).contains(&threshold) => Ok(Some(threshold)),
+        _ => bail!("metadata crt.detector.threshold must be a number in [0, 1], not {text:?}"),
+    }
 }
 
 impl Detector {
@@ -52,7 +66,10 @@ impl Detector {
                 path.display()
             );
         }
-        tracing::info!(detector = %path.display(), id = %loaded.id, ?input_size, ?kinds, "detector loaded");
+        let threshold = onnx::metadata(&loaded.session, "crt.detector.threshold");
+        let calibrated_threshold = calibrated_threshold(threshold.as_deref())
+            .with_context(|| format!("{}", path.display()))?;
+        tracing::info!(detector = %path.display(), id = %loaded.id, ?input_size, ?kinds, ?calibrated_threshold, "detector loaded");
         Ok(Self {
             session: loaded.session,
             input_name,
@@ -61,6 +78,7 @@ impl Detector {
             input_size,
             id: loaded.id,
             sha256: loaded.sha256,
+            calibrated_threshold,
         })
     }
 
@@ -136,4 +154,19 @@ fn check_io(session: &Session) -> Result<(String, InputSize, bool)> {
         }
     }
     Ok((input_name, input_size, kinds.is_some()))
+}
+
+#[cfg(test)]
+mod threshold_tests {
+    use super::calibrated_threshold;
+
+    #[test]
+    fn a_calibrated_threshold_is_read_when_it_is_a_probability() {
+        assert_eq!(calibrated_threshold(None).unwrap(), None);
+        assert_eq!(calibrated_threshold(Some("0.9375")).unwrap(), Some(0.9375));
+        for bad in ["1.5", "-0.1", "high", "NaN", ""] {
+            let err = calibrated_threshold(Some(bad)).unwrap_err().to_string();
+            assert!(err.contains("crt.detector.threshold"), "{bad}: {err}");
+        }
+    }
 }

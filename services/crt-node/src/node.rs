@@ -13,7 +13,7 @@ use crate::cli::Args;
 use crate::detector::Detector;
 use crate::health::{Health, Setup};
 use crate::model::{LoadOptions, RestorationModel};
-use crate::restorer::Restorer;
+use crate::restorer::{Gate, Restorer};
 use crate::runtime;
 
 /// The `program` of this node's health report.
@@ -32,8 +32,22 @@ pub async fn run(args: Args) -> Result<()> {
         Some(path) => Some(Detector::load(environment, path, &options)?),
         None => None,
     };
-    let mut restorer = Restorer::new(model, detector, args.gate())?;
-    let setup = setup(&args, &restorer);
+    let gate = args.gate(detector.as_ref().and_then(|d| d.calibrated_threshold));
+    if let Gate::Detect { threshold } = gate {
+        let source = if args.threshold.is_some() {
+            "--threshold"
+        } else if detector
+            .as_ref()
+            .is_some_and(|d| d.calibrated_threshold.is_some())
+        {
+            "the detector's calibration"
+        } else {
+            "the default"
+        };
+        tracing::info!(threshold, source, "detect gate");
+    }
+    let mut restorer = Restorer::new(model, detector, gate)?;
+    let setup = setup(&args, &restorer, gate);
 
     let session = args.bus.open().await?;
     let subscriber =
@@ -81,7 +95,7 @@ pub async fn run(args: Args) -> Result<()> {
 
 /// What the health report says the node runs: its keys, model and detector (paths as given on
 /// the command line), gate, provider in use and threads.
-fn setup(args: &Args, restorer: &Restorer) -> Setup {
+fn setup(args: &Args, restorer: &Restorer, gate: Gate) -> Setup {
     let model = restorer.model();
     Setup {
         input_key: args.input.clone(),
@@ -101,7 +115,7 @@ fn setup(args: &Args, restorer: &Restorer) -> Setup {
                 sha256: detector.sha256.clone(),
                 path: path.display().to_string(),
             }),
-        gate: args.gate(),
+        gate,
         provider: format!("{:?}", model.provider).to_lowercase(),
         threads: args.threads,
     }
