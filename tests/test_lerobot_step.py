@@ -119,6 +119,47 @@ def test_the_python_restorer_gives_crt_nodes_pixels_and_record(case, port, rust_
         assert not np.array_equal(python[0], images["cam0"]), "the model left the image as it was"
 
 
+def with_threshold_metadata(tmp_path: Path, value: str) -> Path:
+    """The detector-dark fixture with ``crt.detector.threshold`` = ``value`` in its metadata."""
+    import onnx
+
+    graph = onnx.load(str(FIXTURES / "detector-dark.onnx"))
+    graph.metadata_props.add(key="crt.detector.threshold", value=value)
+    path = tmp_path / f"detector-threshold-{value}.onnx"
+    onnx.save(graph, str(path))
+    return path
+
+
+def test_the_detectors_calibrated_threshold_is_the_default_on_both_sides(port, rust_bin, spawn, tmp_path):
+    from conditions import health
+
+    detector = with_threshold_metadata(tmp_path, "0.75")
+    node = crt_node(spawn, rust_bin, port, FIXTURES / "identity-dynamic.onnx", "--gate", "detect",
+                    "--detector", str(detector))
+    session = open_session(port=port)
+    try:
+        settings = health(session).settings
+    finally:
+        session.close()
+    assert settings["threshold"] == "0.75", (settings, node.poll())
+    generator = Generator(read_model(FIXTURES / "identity-dynamic.onnx")[0], model_id="m")
+    gate = Detector(read_model(detector)[0], model_id="d")
+    assert Restorer(generator, gate, gate="detect").threshold == 0.75
+    assert Restorer(generator, gate, gate="detect", threshold=0.3).threshold == 0.3
+    plain = Detector(read_model(FIXTURES / "detector-dark.onnx")[0], model_id="d")
+    assert Restorer(generator, plain, gate="detect").threshold == 0.5
+
+
+def test_a_detector_whose_threshold_is_not_a_probability_is_refused_on_both_sides(rust_bin, spawn, tmp_path, port):
+    detector = with_threshold_metadata(tmp_path, "1.5")
+    with pytest.raises(ContractError, match="crt.detector.threshold"):
+        Detector(read_model(detector)[0], model_id="d")
+    node = crt_node(spawn, rust_bin, port, FIXTURES / "identity-dynamic.onnx", "--gate", "detect",
+                    "--detector", str(detector))
+    _, stderr = node.communicate(timeout=60)
+    assert node.returncode != 0 and "crt.detector.threshold" in stderr, stderr[-2000:]
+
+
 def meta_world_frames(count: int) -> list[np.ndarray]:
     """Real Meta-World renders for the policy (120² crops of the committed gallery frame)."""
     frame = Image.open(REPO / "docs" / "gallery" / "frames" / "metaworld.png").convert("RGB")

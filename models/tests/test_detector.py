@@ -123,8 +123,9 @@ def write_gate_sets(root: Path, test_task: str = "held") -> Path:
                         path = folder / kind / f"{episode}-{step}.png"
                         path.parent.mkdir(parents=True, exist_ok=True)
                         Image.fromarray(image).save(path)
-                    lines.append({"clean": f"clean/{episode}-{step}.png", "corrupted": f"corrupted/{episode}-{step}.png",
-                                  "spec": spec, "episode": episode, "step": step, "task": task, "camera": "cam"})
+                    name = f"{episode}-{step}.png"
+                    lines.append({"clean": f"clean/{name}", "corrupted": f"corrupted/{name}", "spec": spec,
+                                  "episode": episode, "step": step, "task": task, "camera": "cam"})
             (folder / "pairs.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
             rows.append({"split": split, "style": style, "tasks": [task], "spec": spec, "label": label,
                          "clean": f"{split}/{style}/clean", "path": f"{split}/{style}/{spec}", "seed": 0,

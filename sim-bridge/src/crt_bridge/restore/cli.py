@@ -68,7 +68,7 @@ def _image_features(folder: Path) -> list[str]:
 
 
 def insert(policy: str, out: Path, *, model: Path, gate: str = "always", detector: Path | None = None,
-           threshold: float = 0.5, image_keys: list[str] | None = None, threads: int = 1) -> dict:
+           threshold: float | None = None, image_keys: list[str] | None = None, threads: int = 1) -> dict:
     """Writes the policy with the step to ``out``; returns the step's entry."""
     from safetensors.torch import save_file
 
@@ -135,7 +135,8 @@ def parser() -> argparse.ArgumentParser:
     add.add_argument("--model", type=Path, required=True, help="the CRT generator (ONNX)")
     add.add_argument("--gate", choices=("always", "detect", "blend"), default="always")
     add.add_argument("--detector", type=Path, help="with --gate detect: the corruption detector (ONNX)")
-    add.add_argument("--threshold", type=float, default=0.5, help="with --gate detect")
+    add.add_argument("--threshold", type=float,
+                     help="with --gate detect (default: the detector's calibrated threshold, else 0.5)")
     add.add_argument("--image-key", dest="image_keys", action="append",
                      help="restore only this observation key (repeatable; default every VISUAL input)")
     add.add_argument("--threads", type=int, default=1, help="ONNX Runtime intra-op threads")

@@ -5,8 +5,9 @@ fixed or both dynamic (then frames run at the nearest multiple of metadata ``crt
 one output (or one called ``restored``) of the same layout; optionally an output ``mask``
 ``[N, 1, H, W]`` for the ``blend`` gate; nothing else. A detector: the same input; an output
 ``score`` ``[N]`` or ``[N, 1]``; optionally ``kind_logits`` ``[N, K]`` with the K names in metadata
-``crt.detector.kinds``. The rules mirror ``services/crt-node/src/{onnx,model,detector}.rs``; the
-tests hold both to the same fixture files.
+``crt.detector.kinds``; optionally its calibrated threshold in metadata ``crt.detector.threshold``.
+The rules mirror ``services/crt-node/src/{onnx,model,detector}.rs``; the tests hold both to the same
+fixture files.
 """
 
 from __future__ import annotations
@@ -137,6 +138,21 @@ class DetectorIO:
     input: str
     size: InputSize
     kinds: tuple[str, ...]
+    # Metadata crt.detector.threshold: the threshold calibrated on held-out scenes, if any.
+    calibrated_threshold: float | None = None
+
+
+def calibrated_threshold(text: str | None) -> float | None:
+    """Metadata ``crt.detector.threshold``: absent is fine, anything but a number in [0, 1] is refused."""
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 <= value <= 1.0:
+        raise ContractError(f"metadata crt.detector.threshold must be a number in [0, 1], not {text!r}")
+    return value
 
 
 def check_detector(sess) -> DetectorIO:
@@ -155,4 +171,4 @@ def check_detector(sess) -> DetectorIO:
         if not names:
             raise ContractError("output kind_logits needs metadata crt.detector.kinds")
         kinds = tuple(names.split(","))
-    return DetectorIO(input_name, size, kinds)
+    return DetectorIO(input_name, size, kinds, calibrated_threshold(metadata(sess, "crt.detector.threshold")))

@@ -23,6 +23,8 @@ log = logging.getLogger(__name__)
 
 GATES = ("always", "detect", "blend")
 RESTORED, PASSED_THROUGH, FAILED = "RESTORED", "PASSED_THROUGH", "FAILED"
+# The detect gate's threshold when neither the caller nor the detector's metadata gives one.
+DEFAULT_THRESHOLD = 0.5
 
 
 def _load(model: bytes, model_id: str, threads: int, what: str, contract_name: str, check):
@@ -103,11 +105,15 @@ class Restorer:
     """Restores lists of RGB8 images and says, per image, what it did."""
 
     def __init__(self, generator: Generator, detector: Detector | None = None, *, gate: str = "always",
-                 threshold: float = 0.5):
+                 threshold: float | None = None):
+        """``threshold`` (gate ``detect``): default the detector's calibrated one, else 0.5, as crt-node."""
         if gate not in GATES:
             raise ValueError(f"unknown gate {gate!r}: expected one of {', '.join(GATES)}")
         if gate == "detect" and detector is None:
             raise ValueError("gate 'detect' needs a detector model")
+        if threshold is None:
+            calibrated = detector.io.calibrated_threshold if detector is not None else None
+            threshold = calibrated if calibrated is not None else DEFAULT_THRESHOLD
         if gate == "detect" and not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold {threshold} is outside [0, 1]")
         if gate == "blend" and not generator.has_mask:

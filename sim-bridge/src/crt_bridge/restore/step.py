@@ -50,7 +50,8 @@ class CrtRestoreStep(ObservationProcessorStep):
     model_sha256: str = ""
     model_id: str = ""
     gate: str = "always"
-    threshold: float = 0.5
+    # None: the detector's calibrated threshold, else 0.5 (crt-node's rule); saved resolved.
+    threshold: float | None = None
     detector_sha256: str | None = None
     detector_id: str | None = None
     # The observation keys to restore; None restores every observation.images.* key.
@@ -89,6 +90,7 @@ class CrtRestoreStep(ObservationProcessorStep):
         gate_detector = Detector(detector, model_id=self.detector_id or "detector", threads=self.threads) \
             if detector is not None else None
         self._restorer = Restorer(generator, gate_detector, gate=self.gate, threshold=self.threshold)
+        self.threshold = self._restorer.threshold
         self._model, self._detector = model, detector
         self.model_sha256 = generator.sha256
         self.model_id = generator.id
