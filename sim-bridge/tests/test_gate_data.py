@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crt_bridge.data.gate_sets import SplitError, check_split, corruption_seed, load_split, plan
+from crt_bridge.data.gate_sets import SplitError, check_split, corruption_seed, load_split, plan, scene_of
 from crt_bridge.sim.render_styles import STYLES, downsample
 
 REPO = Path(__file__).resolve().parents[2]
@@ -83,6 +83,11 @@ def test_the_shipped_split_files_hold_tasks_and_styles_out_of_training(benchmark
     styles = {name: {p.style for p in items if not p.loop_style} for name, items in by_split.items()}
     assert not tasks["train"] & tasks["test"] and not tasks["train"] & tasks["dev"] and not tasks["dev"] & tasks["test"]
     assert not styles["train"] & styles["test"] and not styles["train"] & styles["dev"]
+    # Where the file names scenes (LIBERO: tasks share scenes), no held-out scene is trained on.
+    scenes = {name: {scene_of(t, split.get("scenes", {})) for t in found} for name, found in tasks.items()}
+    assert not scenes["train"] & (scenes["dev"] | scenes["test"]) and not scenes["dev"] & scenes["test"]
+    if benchmark == "libero":
+        assert all(task in split["scenes"] for found in tasks.values() for task in found)
     # Every frame draws its own corruption: no two paired sets share a seed.
     seeds = [corruption_seed(p, 0) for p in plans]
     assert len(set(seeds)) == len(seeds)
@@ -98,13 +103,16 @@ def test_the_metaworld_test_split_holds_the_pixel_policys_tasks():
     assert set(protocol["tasks"]) <= set(split["test"]["tasks"])
 
 
-@pytest.mark.parametrize("leak", ["task", "style"])
+@pytest.mark.parametrize("leak", ["task", "style", "scene"])
 def test_a_split_that_leaks_into_training_is_refused(leak):
-    split = copy.deepcopy(load_split(SPLITS["metaworld"]))
+    split = copy.deepcopy(load_split(SPLITS["libero" if leak == "scene" else "metaworld"]))
     if leak == "task":
         split["train"]["tasks"].append(split["test"]["tasks"][0])
-    else:
+    elif leak == "style":
         split["train"]["styles"].append(split["test"]["styles"][0])
+    else:  # another task of a test scene
+        split["train"]["task_groups"][1].append("libero_90/50")
+        split["scenes"]["libero_90/50"] = split["scenes"][split["test"]["tasks"][0]]
     with pytest.raises(SplitError, match="share"):
         check_split(split)
 
@@ -170,3 +178,10 @@ def test_gate_sets_are_built_labelled_and_resumed(gl, tmp_path):
     build_gate_sets(split, out)
     assert clean_index.stat().st_mtime_ns == before
     assert (out / test[0].path / "DONE").exists()
+    # A finished set of other tasks is made again, and so are the paired sets made from it.
+    split.write_text(TINY_SPLIT.replace('tasks = ["button-press-topdown-v3"]', 'tasks = ["handle-press-v3"]'))
+    build_gate_sets(split, out)
+    for p in test:
+        assert "handle-press-v3" in (out / p.clean / "meta.json").read_text()
+        assert "handle-press-v3" in (out / p.path / "pairs.jsonl").read_text()
+    assert clean_index.stat().st_mtime_ns == before

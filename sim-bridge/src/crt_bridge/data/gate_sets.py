@@ -46,6 +46,8 @@ class PairedSetPlan:
     seed: int
     # Reported apart from the split's own styles (the closed loop's style in the test split).
     loop_style: bool = False
+    # Episodes per task of its clean set.
+    episodes: int = 1
 
 
 class SplitError(ValueError):
@@ -56,9 +58,19 @@ def load_split(path: Path) -> dict:
     return tomllib.loads(Path(path).read_text())
 
 
+def split_tasks(part: dict) -> list[str]:
+    return [task for group in part["task_groups"] for task in group] if "task_groups" in part else part["tasks"]
+
+
+def scene_of(task: str, scenes: dict[str, str]) -> str:
+    return scenes.get(task, task)
+
+
 def check_split(split: dict) -> None:
-    """Raises :class:`SplitError` when splits share tasks, or test shares a style with training."""
-    tasks = {name: set(split[name]["tasks"]) for name in SPLITS}
+    """Raises :class:`SplitError` when splits share tasks (or, where the file names each task's
+    scene in ``[scenes]``, scenes), or test shares a style with training."""
+    scenes = split.get("scenes", {})
+    tasks = {name: {scene_of(t, scenes) for t in split_tasks(split[name])} for name in SPLITS}
     for a, b in (("train", "dev"), ("train", "test"), ("dev", "test")):
         shared = tasks[a] & tasks[b]
         if shared:
@@ -85,16 +97,22 @@ def plan(split: dict) -> list[PairedSetPlan]:
             styles.append((part["loop_style"], True))
         for style, loop in styles:
             if name == "train":
-                groups = part.get("groups", 1)
-                for group in range(groups):
-                    tasks = tuple(part["tasks"][group::groups])
-                    # Group g takes entries g, g + groups, ... of each kind's list of severities.
-                    specs = [(spec, "restore") for kind in corruptions["train"] for spec in kind[group::groups]]
-                    specs += [(spec, "pass") for kind in corruptions["pass_through_train"]
-                              for spec in kind[group::groups]]
+                # Groups: the tasks split by stride (``groups``), or named (``task_groups``).
+                task_groups = part.get("task_groups") or [part["tasks"][g :: part.get("groups", 1)]
+                                                          for g in range(part.get("groups", 1))]
+                groups = len(task_groups)
+                episodes = part.get("group_episodes", [part["episodes"]] * groups)
+                for group, group_tasks in enumerate(task_groups):
+                    tasks = tuple(group_tasks)
+                    # Group g takes entries g, g + groups, ... of each kind's list of severities,
+                    # or every entry with ``every_severity``.
+                    take = slice(None) if part.get("every_severity") else slice(group, None, groups)
+                    specs = [(spec, "restore") for kind in corruptions["train"] for spec in kind[take]]
+                    specs += [(spec, "pass") for kind in corruptions["pass_through_train"] for spec in kind[take]]
                     clean = f"{name}/{style}-g{group}/clean"
                     plans += [PairedSetPlan(name, style, tasks, spec, label, clean,
-                                            f"{name}/{style}-g{group}/{slug(spec)}", part["seed"])
+                                            f"{name}/{style}-g{group}/{slug(spec)}", part["seed"],
+                                            episodes=episodes[group])
                               for spec, label in specs]
             else:
                 specs = [(spec, "restore") for spec in corruptions["paper"]]
@@ -102,7 +120,7 @@ def plan(split: dict) -> list[PairedSetPlan]:
                     specs += [(spec, "pass") for spec in corruptions["pass_through_test"]]
                 clean = f"{name}/{style}/clean"
                 plans += [PairedSetPlan(name, style, tuple(part["tasks"]), spec, label, clean,
-                                        f"{name}/{style}/{slug(spec)}", part["seed"], loop)
+                                        f"{name}/{style}/{slug(spec)}", part["seed"], loop, part["episodes"])
                           for spec, label in specs]
     paths = [item.path for item in plans]
     repeated = sorted({path for path in paths if paths.count(path) > 1})
@@ -115,20 +133,24 @@ def _record_clean(split: dict, item: PairedSetPlan, out: Path) -> None:
     from crt_bridge.data.recorders import record_libero, record_metaworld
 
     folder = out / item.clean
-    if (folder / DONE).exists():
+    if (folder / DONE).exists() and _holds(folder, item):
         return
     if folder.exists():
-        shutil.rmtree(folder)  # a run stopped mid-set: start that set again
+        shutil.rmtree(folder)  # a run stopped mid-set, or a set of other tasks or style: make it again
     part = split[item.split]
     log.info("gate-sets: recording %s (%d tasks)", item.clean, len(item.tasks))
-    common = {"episodes": part["episodes"], "seed": item.seed, "width": split["size"], "height": split["size"],
+    common = {"episodes": item.episodes, "seed": item.seed, "width": split["size"], "height": split["size"],
               "cameras": split["cameras"], "every": split["every"], "render_style": item.style}
     if split["benchmark"] == "metaworld":
         record_metaworld(folder, list(item.tasks), **common, max_steps=split["max_steps"], keep_failed=True)
     elif split["benchmark"] == "libero_10":
         # LIBERO's scenes are its init states (episode id mod 50): each split starts at its own.
-        indices = [int(task.removeprefix("libero_10/")) for task in item.tasks]
-        record_libero(folder, indices, **common, steps=split["steps"], first_episode=part["first_episode"])
+        suites = {task.split("/")[0] for task in item.tasks}
+        if len(suites) != 1:
+            raise ValueError(f"gate-sets: one clean set holds one LIBERO suite's tasks, not {sorted(suites)}")
+        indices = [int(task.split("/")[1]) for task in item.tasks]
+        record_libero(folder, indices, **common, steps=split["steps"], first_episode=part["first_episode"],
+                      suite=suites.pop())
     else:
         raise ValueError(f"gate-sets: benchmark {split['benchmark']!r} is not supported (metaworld, libero_10)")
     (folder / DONE).write_text("")
@@ -140,9 +162,18 @@ def corruption_seed(item: PairedSetPlan, base: int) -> int:
     return (base * 1_000_003 + zlib.crc32(item.path.encode())) % 2**32
 
 
+def _holds(clean: Path, item: PairedSetPlan) -> bool:
+    """Whether the finished clean set ``clean`` is of the plan's tasks and render style."""
+    meta = json.loads((clean / "meta.json").read_text())
+    kept = sum(1 for line in (clean / "episodes.jsonl").read_text().splitlines() if line.strip())
+    return (meta["tasks"] == list(item.tasks) and meta.get("render_style") == item.style
+            and kept == item.episodes * len(item.tasks))
+
+
 def _pair(item: PairedSetPlan, out: Path, base_seed: int) -> None:
     folder = out / item.path
-    if (folder / DONE).exists():
+    # Made from the clean set as it is now (a remade clean set is newer than its old pairs).
+    if (folder / DONE).exists() and (folder / DONE).stat().st_mtime >= (out / item.clean / DONE).stat().st_mtime:
         return
     if folder.exists():
         shutil.rmtree(folder)

@@ -136,19 +136,21 @@ def record_libero(
     every: int = 1,
     render_style: str | None = None,
     first_episode: int = 0,
+    suite: str = "libero_10",
 ) -> CleanSetWriter:
-    """``first_episode``: the first episode id (and so init state, ``episode mod 50``)."""
+    """``first_episode``: the first episode id (and so init state, ``episode mod 50``); ``suite``:
+    the LIBERO suite the indices are of."""
     from crt_bridge.sim.libero import CAMERAS, LiberoSim
 
     refuse_test_seed(seed, "crt-dataset libero")
-    meta = set_meta("libero_10", "suite init states + seeded scripted workspace sweep (not task demonstrations)",
-                    [f"libero_10/{index}" for index in indices], width, height, cameras or list(CAMERAS), seed, every)
+    meta = set_meta(suite, "suite init states + seeded scripted workspace sweep (not task demonstrations)",
+                    [f"{suite}/{index}" for index in indices], width, height, cameras or list(CAMERAS), seed, every)
     writer = CleanSetWriter(out, meta | {"steps": steps} | ({"render_style": render_style} if render_style else {}))
     episode_id = first_episode
     try:
         for index in indices:
             sim = LiberoSim(str(index), seed=seed, width=width, height=height, cameras=cameras,
-                            render_style=render_style)
+                            render_style=render_style, suite=suite)
             try:
                 for _ in range(episodes):
                     obs = sim.reset(episode_id)

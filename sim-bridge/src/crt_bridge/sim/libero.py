@@ -57,12 +57,12 @@ STATE_OBSERVABLES = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 DEFAULT_MAX_STEPS = 520
 
 
-def load_suite():
-    """The LIBERO-10 suite object (its constructor prints a line; kept off our stdout)."""
+def load_suite(name: str = SUITE):
+    """A LIBERO suite object, LIBERO-10 by default (its constructor prints a line; kept off our stdout)."""
     with contextlib.redirect_stdout(io.StringIO()):
         from libero.libero import benchmark
 
-        return benchmark.get_benchmark_dict()[SUITE]()
+        return benchmark.get_benchmark_dict()[name]()
 
 
 def state_vector(obs: dict) -> np.ndarray:
@@ -161,14 +161,17 @@ class LiberoSim:
         render_quality: str = DEFAULT_RENDER_QUALITY,
         stock_env: bool = False,
         render_style: str | None = None,
+        suite: str = SUITE,
     ):
-        suite = load_suite()
+        """``suite``: another LIBERO suite's scenes (``libero_90``: the corruption detector's data)."""
+        suite_name = suite
+        suite = load_suite(suite_name)
         try:
             index = int(name)
         except ValueError:
             index = -1
         if not 0 <= index < suite.get_num_tasks():
-            raise ValueError(f"unknown LIBERO-10 task {name!r}: expected an index 0..{suite.get_num_tasks() - 1}")
+            raise ValueError(f"unknown {suite_name} task {name!r}: expected an index 0..{suite.get_num_tasks() - 1}")
         self.cameras = tuple(cameras or CAMERAS)
         unknown = [camera for camera in self.cameras if camera not in CAMERAS]
         if unknown:
@@ -186,7 +189,7 @@ class LiberoSim:
 
         task = suite.get_task(index)
         self.index = index
-        self.task = f"{SUITE}/{index}"
+        self.task = f"{suite_name}/{index}"
         self.task_name = task.name
         self.instruction = task.language
         self.seed = seed
