@@ -51,21 +51,71 @@ def test_int8_twins_say_what_they_cost_and_cost_at_most_a_tenth_of_a_db(benchmar
     assert set(deltas) == FIVE and all(delta >= -0.1 for delta in deltas.values()), deltas
 
 
-@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
-def test_shipped_detector_flags_the_four_it_can_see_and_passes_clean_frames(benchmark):
-    """Water drops are left out: the Meta-World detector finds about half, the LIBERO one none."""
+# The split-file detectors (models/gate/<benchmark>.toml): calibrated, and held out from their test
+# split's tasks and styles. A benchmark not listed still ships its first detector (the LIBERO one
+# misses water drops).
+SPLIT_FILE_DETECTORS = {"metaworld"}
+
+
+def detector_session(benchmark: str):
     import onnxruntime as ort
 
+    return ort.InferenceSession(str(MODELS / f"detector-{benchmark}.onnx"), providers=["CPUExecutionProvider"])
+
+
+@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
+def test_shipped_detector_flags_what_it_should_and_passes_clean_frames(benchmark):
     from crt_models.data import read_pairs
     from crt_models.detector_data import as_float, load_image
 
-    session = ort.InferenceSession(str(MODELS / f"detector-{benchmark}.onnx"), providers=["CPUExecutionProvider"])
+    session = detector_session(benchmark)
+    threshold = float(session.get_modelmeta().custom_metadata_map.get("crt.detector.threshold", 0.5))
 
     def score(path) -> float:
         return float(session.run(None, {"image": as_float(load_image(path))[None].numpy()})[0][0])
 
     pairs = read_pairs(Path(__file__).parent / "frames" / benchmark)
     for p in pairs:
-        if p.corruption != "water-drops":
-            assert score(p.corrupted) > 0.5, (benchmark, p.corruption, p.corrupted.name)
-    assert all(score(clean) < 0.5 for clean in {p.clean for p in pairs})
+        if benchmark in SPLIT_FILE_DETECTORS or p.corruption != "water-drops":
+            assert score(p.corrupted) >= threshold, (benchmark, p.corruption, p.corrupted.name)
+    assert all(score(clean) < threshold for clean in {p.clean for p in pairs})
+
+
+@pytest.mark.parametrize("benchmark", sorted(SPLIT_FILE_DETECTORS))
+def test_a_split_file_detector_never_trained_on_its_test_splits_tasks_or_styles(benchmark):
+    from crt_bridge.data.gate_sets import load_split, scene_of
+
+    meta = detector_session(benchmark).get_modelmeta().custom_metadata_map
+    split = load_split(MODELS / "gate" / f"{benchmark}.toml")
+    scenes = split.get("scenes", {})
+    trained = {scene_of(t, scenes) for t in meta["crt.detector.train_tasks"].split(",")}
+    held_out = {scene_of(t, scenes) for name in ("dev", "test") for t in split[name]["tasks"]}
+    assert trained and not trained & held_out
+    styles = set(meta["crt.detector.train_styles"].split(","))
+    assert styles and not styles & (set(split["test"]["styles"]) | set(split["dev"]["styles"]))
+    assert 0.5 <= float(meta["crt.detector.threshold"]) < 1.0
+
+
+# Decided for the gate (models/README.md): blur, JPEG and exposure changes are passed through, as
+# the CRT was never trained to undo them; the split-file detector learnt them as clean.
+PASSED_THROUGH = ["motion-blur@3", "defocus-blur@3", "jpeg@3", "exposure@3", "contrast@3"]
+
+
+@pytest.mark.parametrize("benchmark", sorted(SPLIT_FILE_DETECTORS))
+@pytest.mark.parametrize("spec", PASSED_THROUGH)
+def test_the_gate_passes_corruptions_the_crt_was_not_trained_for(benchmark, spec, tmp_path):
+    import subprocess
+
+    from crt_bridge.binaries import rust_binary
+    from crt_models.data import read_pairs
+    from crt_models.detector_data import as_float, load_image
+
+    session = detector_session(benchmark)
+    threshold = float(session.get_modelmeta().custom_metadata_map["crt.detector.threshold"])
+    cleans = sorted({p.clean for p in read_pairs(Path(__file__).parent / "frames" / benchmark)})
+    for index, clean in enumerate(cleans):
+        out = tmp_path / f"{index}.png"
+        subprocess.run([str(rust_binary("crt-corrupt")), "-c", spec, "--episode", str(index), str(clean), str(out)],
+                       check=True, capture_output=True)
+        score = float(session.run(None, {"image": as_float(load_image(out))[None].numpy()})[0][0])
+        assert score < threshold, (spec, clean.name, score)
