@@ -81,11 +81,18 @@ def train(args) -> int:
     started = time.time()
     best = float("-inf")
     negatives = [i for i, s in enumerate(train_set) if s.target == 0.0]
+    cleans = [i for i, s in enumerate(train_set) if s.spec == "clean"]
+    corrupted = [i for i, s in enumerate(train_set) if s.spec != "clean"]
     hard: list[int] = []
     for epoch in range(1, args.epochs + 1):
         model.train()
-        # Hard negatives (clean or pass-through frames the last epoch scored high) come again.
-        order = list(range(len(train_set))) + hard * args.hard_negative_repeat
+        # Every clean frame each epoch, a fresh random share of the corrupted copies (a clean
+        # frame has up to 27 of them), and the hard negatives (clean or pass-through frames the
+        # last epoch scored high) again.
+        share = args.corrupted_share
+        drawn = corrupted if share >= 1.0 else [i for i in corrupted if rng.random() < share]
+        order = cleans + drawn
+        order += hard * args.hard_negative_repeat
         rng.shuffle(order)
         total = 0.0
         for start in range(0, len(order), args.batch_size):
@@ -349,6 +356,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--hard-negative-score", type=float, default=0.3)
     t.add_argument("--cosine", action="store_true", help="cosine learning-rate decay over the epochs")
     t.add_argument("--flip", action="store_true", help="mirror half the batches left-right")
+    t.add_argument("--corrupted-share", type=float, default=1.0,
+                   help="share of the corrupted copies drawn afresh each epoch (every clean frame is used)")
     t.add_argument("--threads", type=int, default=1)
     t.add_argument("--out", required=True)
     t.add_argument("--epochs", type=int, default=8)
