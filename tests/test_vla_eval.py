@@ -67,3 +67,13 @@ def test_the_shipped_models_are_the_default_for_each_benchmark():
         assert detector.name == f"detector-{name}.onnx" and detector.is_file()
     given = parser().parse_args(["--model", "mine.onnx", "--detector", "d.onnx"])
     assert shipped_models(given, "LIBERO-10") == (Path("mine.onnx"), Path("d.onnx"))
+
+
+def test_the_detect_gate_defaults_to_the_detectors_calibrated_threshold():
+    from crt_bridge.eval.cli import parser, shipped_models
+    from crt_bridge.restore.restorer import DEFAULT_THRESHOLD, detect_threshold
+
+    for benchmark in ("LIBERO-10", "Meta-World"):
+        _, detector = shipped_models(parser().parse_args(["--task", "x"]), benchmark)
+        assert 0.5 < detect_threshold(detector) < 1.0, benchmark  # the split-file detectors carry one
+    assert detect_threshold(FIXTURE.parent / "detector-dark.onnx") == DEFAULT_THRESHOLD

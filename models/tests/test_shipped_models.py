@@ -52,9 +52,8 @@ def test_int8_twins_say_what_they_cost_and_cost_at_most_a_tenth_of_a_db(benchmar
 
 
 # The split-file detectors (models/gate/<benchmark>.toml): calibrated, and held out from their test
-# split's tasks and styles. A benchmark not listed still ships its first detector (the LIBERO one
-# misses water drops).
-SPLIT_FILE_DETECTORS = {"metaworld"}
+# split's tasks, scenes and styles; both see water drops (the first ones, detector-*-v1.onnx, did not).
+SPLIT_FILE_DETECTORS = {"metaworld", "libero"}
 
 
 def detector_session(benchmark: str):

@@ -43,6 +43,7 @@ from crt_bridge.eval.restorer import RestorerTally, totals
 from crt_bridge.eval.run import ConditionRunner, Episodes, FrameGrabber, RecordingActions
 from crt_bridge.eval.table import Condition, paper_conditions, success_rate
 from crt_bridge.logs import setup_logging
+from crt_bridge.restore.restorer import DEFAULT_THRESHOLD, detect_threshold
 from crt_bridge.sim import resolve_tasks
 from crt_bridge.sim.bridge import BridgeConfig
 
@@ -79,7 +80,8 @@ def parser() -> argparse.ArgumentParser:
                    "or blend by the model's own mask")
     p.add_argument("--detector", help="with --gate detect (default: models/detector-metaworld.onnx or "
                    "models/detector-libero.onnx)")
-    p.add_argument("--threshold", type=float, default=0.5, help="with --gate detect")
+    p.add_argument("--threshold", type=float,
+                   help="with --gate detect (default: the detector's calibrated threshold, else 0.5)")
     p.add_argument("--gated-from", type=Path,
                    help="a crt-eval output folder run with --gate detect: its +crt rates become the table's gated row")
     p.add_argument("--size", type=int, default=128, help="camera side in pixels (the CRT's and the policy's)")
@@ -200,10 +202,13 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
     args.out.mkdir(parents=True, exist_ok=True)
     benchmark = "LIBERO-10" if tasks[0].startswith("libero_10/") else "Meta-World"
     model, detector = shipped_models(args, benchmark)
+    threshold = args.threshold
+    if threshold is None:
+        threshold = detect_threshold(detector) if args.gate == "detect" else DEFAULT_THRESHOLD
     plan = GraphPlan(
         zenoh_port=args.zenoh_port, corruption_seed=args.corruption_seed,
         needs_crt=any(c.restored for c in conditions), model=model, gate=args.gate,
-        detector=detector if args.gate == "detect" else None, threshold=args.threshold,
+        detector=detector if args.gate == "detect" else None, threshold=threshold,
         crt_threads=args.crt_threads, policy_path=Path(args.policy_path), bin_dir=args.bin_dir,
         logs=args.out / "logs", vla_record=args.out / "vla-frames.jsonl" if args.vla_record else None,
     )

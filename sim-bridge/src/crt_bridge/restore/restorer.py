@@ -101,6 +101,14 @@ def read_model(path: str | Path) -> tuple[bytes, str]:
         raise contract.ContractError(f"cannot read {path}: {err}") from err
 
 
+def detect_threshold(detector_path: str | Path) -> float:
+    """The threshold the detect gate uses for this detector by default (crt-node's rule): its
+    calibrated one (metadata ``crt.detector.threshold``), else 0.5."""
+    detector = Detector(read_model(detector_path)[0], model_id="detector")
+    calibrated = detector.io.calibrated_threshold
+    return calibrated if calibrated is not None else DEFAULT_THRESHOLD
+
+
 class Restorer:
     """Restores lists of RGB8 images and says, per image, what it did."""
 
