@@ -135,3 +135,64 @@ def test_warm_up_returns_once_a_frame_came_back_and_fails_clearly_when_none_does
     finally:
         sim.close()
         session.close()
+
+
+@pytest.mark.parametrize("slow_sim", [False, True])
+def test_real_time_counts_missed_periods_and_the_age_of_what_it_applies(gl, port, slow_sim):
+    """A policy that answers every frame, and one stale answer from another episode: the bridge
+    applies only this episode's actions, says how old they were, and counts the ticks a simulator
+    slower than the rate made it miss."""
+    import threading
+
+    from crt_bridge.bus.wire import Action
+    from crt_bridge.sim.metaworld import MetaWorldSim
+
+    session = open_session(port=port)
+    sim = MetaWorldSim("reach-v3", seed=0, width=32, height=32)
+    if slow_sim:
+        step = sim.step
+        sim.step = lambda action: (time.sleep(0.12), step(action))[1]  # 2.4 periods of 50 ms
+    try:
+        tap = LatestSubscriber.frames(session, keys.CAM_RAW)
+        frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge")
+        actions_in = LatestSubscriber.actions(session, keys.ACTION)
+        actions_out = HopPublisher(session, keys.ACTION, "test-policy")
+        assert frames.wait_for_subscriber(10) and actions_out.wait_for_subscriber(10)
+        config = BridgeConfig(mode="realtime", rate_hz=20, max_steps=12, end_on_success=False)
+        bridge = Bridge(sim, frames, actions_in, seed=0, config=config)
+        done = threading.Event()
+
+        def policy():
+            answered_stale = False
+            while not done.is_set():
+                received = tap.recv(timeout=0.5)
+                if received is None:
+                    continue
+                if not answered_stale:  # the first frame gets only an answer meant for another episode
+                    stale = Action(episode=received.message.episode + 1, step=received.message.step)
+                    stale.action.extend([0.0, 0.0, 0.0, 0.0])
+                    actions_out.publish(stale, received.recv_unix_ns)
+                    answered_stale = True
+                    continue
+                action = Action(episode=received.message.episode, step=received.message.step)
+                action.action.extend([0.1, 0.0, 0.0, 0.0])
+                actions_out.publish(action, received.recv_unix_ns)
+
+        thread = threading.Thread(target=policy)
+        thread.start()
+        try:
+            result = bridge.run_episode(3)
+        finally:
+            done.set()
+            thread.join(timeout=10)
+    finally:
+        sim.close()
+        session.close()
+    assert result.mode == "realtime" and result.steps == 12
+    assert result.stale_actions >= 1 and result.timeouts >= 1, "the other episode's action was applied"
+    assert result.action_age_steps_p50 is not None and 0 <= result.action_age_steps_p50 <= result.action_age_steps_max
+    assert 0 <= result.action_age_ms_p50 <= result.action_age_ms_max < 1000
+    if slow_sim:
+        assert result.late_ticks >= 10, result  # every tick after the first waits on a slow step
+    else:
+        assert result.late_ticks < 12, result

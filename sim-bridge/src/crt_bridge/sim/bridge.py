@@ -8,7 +8,11 @@ Simulator-agnostic: it drives any :class:`~crt_bridge.sim.Simulator`.
   ``timeouts``; then the episode either ends (``on_timeout="end"``) or goes on with the zero
   action (``on_timeout="continue"``, the default). Nothing waits forever.
 - **Real time**: publish at ``rate_hz`` whether or not actions come; each tick applies the newest
-  action received since the last tick (zero when none came, counted in ``timeouts``).
+  action of this episode received since the last tick (zero when none came, counted in
+  ``timeouts``; another episode's is stale). Recorded per episode: ticks that started after their
+  deadline (``late_ticks``: missed control periods, the simulator or the machine too slow for the
+  rate) and the applied actions' age, in steps (the step applied minus the step whose frame the
+  action answers) and in ms (that frame's publication to the action's application).
 
 Episodes end on success, on the simulator's time limit, or at ``max_steps``.
 """
@@ -66,9 +70,42 @@ class EpisodeResult:
     steps_per_s: float
     # Why the episode ended: success, time_limit, max_steps, timeout.
     ended_by: str
+    # Real time only: missed control periods and the applied actions' age (None without actions).
+    late_ticks: int = 0
+    action_age_steps_p50: float | None = None
+    action_age_steps_max: int | None = None
+    action_age_ms_p50: float | None = None
+    action_age_ms_max: float | None = None
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
+
+
+class ActionAges:
+    """Real time: how old each applied action was, in steps and in ms since its frame went out.
+    Publication times are kept for the last ``window`` steps only (bounded)."""
+
+    def __init__(self, window: int = 256):
+        self._published: dict[int, float] = {}
+        self._window = window
+        self.steps: list[int] = []
+        self.ms: list[float] = []
+
+    def published(self, step: int) -> None:
+        self._published[step] = time.monotonic()
+        self._published.pop(step - self._window, None)
+
+    def applied(self, step: int, answered: int) -> None:
+        self.steps.append(step - answered)
+        if answered in self._published:
+            self.ms.append((time.monotonic() - self._published[answered]) * 1000.0)
+
+    def summary(self) -> dict:
+        if not self.steps:
+            return {}
+        ms = {"action_age_ms_p50": round(float(np.median(self.ms)), 2), "action_age_ms_max": round(max(self.ms), 2)} \
+            if self.ms else {}
+        return {"action_age_steps_p50": float(np.median(self.steps)), "action_age_steps_max": max(self.steps)} | ms
 
 
 class Bridge:
@@ -154,8 +191,11 @@ class Bridge:
         started = time.monotonic()
         period = 1.0 / config.rate_hz
         next_tick = started
+        ages = ActionAges()
+        late_ticks = 0
         while steps < max_steps:
             self._publish(obs, episode, steps)
+            ages.published(steps)
             if config.mode == "lockstep":
                 action, stale_here = self._wait_action(episode, steps)
                 stale += stale_here
@@ -168,20 +208,30 @@ class Bridge:
                     action = zero
             else:
                 # Collect actions until the next camera tick; the newest valid one is applied.
-                next_tick = max(next_tick + period, time.monotonic())
-                action = None
-                while (remaining := next_tick - time.monotonic()) > 0:
-                    received = self.actions.recv(timeout=remaining)
+                scheduled, now = next_tick + period, time.monotonic()
+                if now > scheduled:
+                    late_ticks += 1  # this tick's frame went out after its deadline
+                next_tick = max(scheduled, now)
+                action, answered = None, None
+                while True:
+                    # A late tick has no time left to wait, but still takes the action already there.
+                    remaining = next_tick - time.monotonic()
+                    received = self.actions.recv(timeout=max(remaining, 0.0))
                     if received is None:
                         break
-                    vector = self._action_vector(received.message.action)
+                    message = received.message
+                    vector = self._action_vector(message.action) if message.episode == episode else None
                     if vector is None:
                         stale += 1
                     else:
-                        action = vector
+                        action, answered = vector, message.step
+                    if remaining <= 0:
+                        break
                 if action is None:
                     timeouts += 1
                     action = zero
+                else:
+                    ages.applied(steps, answered)
             obs = self.sim.step(action)
             steps += 1
             if obs.success:
@@ -205,4 +255,6 @@ class Bridge:
             wall_s=round(wall, 4),
             steps_per_s=round(steps / wall, 3) if wall > 0 else 0.0,
             ended_by=ended_by,
+            late_ticks=late_ticks,
+            **ages.summary(),
         )
