@@ -199,7 +199,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--idle-timeout-s", type=float, help="exit after this long without a frame")
     p.add_argument("--record", type=Path, help="append one JSON line per answered frame (hops, timings, the key "
                    "it came on) and one per restorer loss, return or stop")
-    p.add_argument("--latency-out", type=Path, help="write the per-hop latency summary (JSON) here on exit")
+    p.add_argument("--latency-out", type=Path, help="write the per-hop latency summary (JSON) here on exit (the "
+                   "per-hop samples are kept only with this option, at most 100 000 per hop)")
     add_bus_arguments(p)
     return p
 
@@ -231,7 +232,7 @@ class Record:
             self._file.close()
 
 
-def serve(node: PolicyNode, args, record: Record, latencies: HopLatencies) -> int:
+def serve(node: PolicyNode, args, record: Record, latencies: HopLatencies | None) -> int:
     """Acts on frames until --count, --idle-timeout-s, Ctrl-C or a stop; returns the exit status."""
     idle_since = time.monotonic()
     while args.count is None or node.answered < args.count:
@@ -246,7 +247,8 @@ def serve(node: PolicyNode, args, record: Record, latencies: HopLatencies) -> in
             if isinstance(item, Pick):
                 policy_ms = node.answer(item.received)
                 if policy_ms is not None:
-                    latencies.add(item.received.message.hops, item.received.recv_unix_ns)
+                    if latencies is not None:
+                        latencies.add(item.received.message.hops, item.received.recv_unix_ns)
                     record.frame(node, item, policy_ms)
                 continue
             log.log(logging.ERROR if item.what == STOPPED else logging.WARNING, "%s at episode %d step %d: %s",
@@ -277,7 +279,9 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    latencies = HopLatencies(receiver=NODE)
+    # Only for --latency-out: collected always, the samples (about 33 B per hop segment per frame) grew
+    # the node by up to 0.4 MiB a minute at 30 Hz, to ~23 MiB (bench/results/python-rss-2026-12-16.md).
+    latencies = HopLatencies(receiver=NODE) if args.latency_out else None
     record = Record(args.record)
     session = open_session_from_args(args)
     period_s = args.frame_period_ms / 1e3 if args.frame_period_ms is not None else None
@@ -294,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         node.close()
         session.close()
         record.close()
-        if args.latency_out:
+        if latencies is not None:
             args.latency_out.write_text(json.dumps(latencies.summary(), indent=2) + "\n")
         ms = np.array(node.policy_us or [0.0]) / 1e3
         log.info("answered %d frames (%d failed, %d episodes; %s); policy step p50 %.1f ms; hops seen %s",
