@@ -41,6 +41,8 @@ import time
 import tracemalloc
 from pathlib import Path
 
+from crt_node import free_port  # bench/ is on sys.path when run as a script
+
 from crt_bridge.binaries import profile_of, rust_binary
 from crt_bridge.bus import HopPublisher, keys, now_unix_ns, open_session
 from crt_bridge.bus.frames import build_frame
@@ -84,12 +86,6 @@ runpy.run_module(module, run_name="__main__", alter_sys=True)
 # Frames of no interest in a diff: the tracer's own, the import machinery's, the wrapper's.
 IGNORED = [tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, "<frozen importlib._bootstrap*"),
            tracemalloc.Filter(False, "<unknown>"), tracemalloc.Filter(False, "<string>")]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def status_fields(pid: int) -> dict[str, int]:

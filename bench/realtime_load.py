@@ -19,11 +19,12 @@ import argparse
 import json
 import multiprocessing
 import os
-import socket
 import statistics
 import tempfile
 from datetime import datetime
 from pathlib import Path
+
+from crt_node import free_port  # bench/ is on sys.path when run as a script
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, open_session
 from crt_bridge.eval.graph import Graph, GraphPlan
@@ -31,12 +32,6 @@ from crt_bridge.eval.table import Condition
 from crt_bridge.sim.bridge import Bridge, BridgeConfig
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def hog() -> None:

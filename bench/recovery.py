@@ -61,7 +61,6 @@ import json
 import os
 import re
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -72,6 +71,8 @@ from collections import Counter
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path
+
+from crt_node import free_port  # bench/ is on sys.path when run as a script
 
 from crt_bridge.binaries import profile_of, rust_binary
 from crt_bridge.bus import HopPublisher, keys, now_unix_ns, open_session
@@ -103,12 +104,6 @@ print(datetime.now(timezone.utc).isoformat(), "router ready", flush=True)
 while True:
     time.sleep(3600)
 """
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def wait_for(condition, what: str, patience: float):
