@@ -34,6 +34,7 @@ from google.protobuf.json_format import MessageToDict
 from procmem import flatness, status_kib
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, now_unix_ns, open_session
+from crt_bridge.bus.wire import Frame
 from crt_bridge.tools.probe import synthetic_frame
 
 FIXTURES = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures"
@@ -52,6 +53,16 @@ def test_flatness_judge_catches_a_leak_and_tolerates_jitter():
     assert not judged.flat and judged.high > 0.05
 
 
+def fresh_frame(template: Frame, step: int) -> Frame:
+    """A new message per publish, as the sim bridge makes one per step. Reusing one and clearing
+    its hops is not the same: under protobuf's upb backend a cleared repeated field keeps what was
+    appended in the message's arena, and this process grew ~0.09 MiB/min at 30 Hz from that alone."""
+    frame = Frame()
+    frame.CopyFrom(template)
+    frame.step = step
+    return frame
+
+
 def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     seconds = float(os.environ.get("CRT_SOAK_SECONDS", "60"))
     side = int(os.environ.get("CRT_SOAK_SIZE", "128"))
@@ -65,7 +76,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
     session = open_session(port=port)
     raw = HopPublisher(session, "robot/cam/raw", "sim")
     restored = LatestSubscriber.frames(session, "robot/cam/restored")
-    frames = [synthetic_frame(step, side, side, CAMERAS) for step in range(30)]
+    templates = [synthetic_frame(step, side, side, CAMERAS) for step in range(30)]
 
     # Until a frame has crossed the whole chain (discovery, model load).
     deadline = time.monotonic() + 60
@@ -73,9 +84,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
         for name, node in nodes.items():
             assert node.poll() is None, f"{name} exited: {node.stderr.read()[-2000:]}"
         assert time.monotonic() < deadline, "no frame crossed sim -> corrupt -> crt in 60 s"
-        frame = frames[0]
-        del frame.hops[:]
-        raw.publish(frame, now_unix_ns())
+        raw.publish(fresh_frame(templates[0], 0), now_unix_ns())
 
     received = 0
     stop = threading.Event()
@@ -105,10 +114,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
                 for name, pid in pids.items():
                     series[name].append(status_kib(pid))
                 next_sample += SAMPLE_PERIOD_S
-            frame = frames[published % len(frames)]
-            frame.step = published
-            del frame.hops[:]
-            raw.publish(frame, now_unix_ns())
+            raw.publish(fresh_frame(templates[published % len(templates)], published), now_unix_ns())
             published += 1
             time.sleep(max(0.0, started + published / RATE_HZ - time.monotonic()))
     finally:

@@ -14,7 +14,7 @@ import torch
 from PIL import Image
 
 from crt_models.detector import CorruptionDetector
-from crt_models.train_detector import export, train
+from crt_models.train_detector import export, relight, train
 
 
 def test_any_multiple_of_4_gives_one_score_and_k_kind_logits():
@@ -22,6 +22,23 @@ def test_any_multiple_of_4_gives_one_score_and_k_kind_logits():
     for h, w in [(64, 64), (120, 92)]:
         score, kinds = model(torch.rand(3, 3, h, w))
         assert score.shape == (3,) and kinds.shape == (3, 5)
+
+
+def test_relighting_scales_each_frame_within_its_gain_and_is_seeded():
+    images = torch.full((64, 3, 8, 8), 0.5)
+    images[:, :, :2] = 0.0  # a black band (a centred square, a dead line) stays black
+    lit = relight(images, 0.4, torch.Generator().manual_seed(3))
+    assert torch.equal(lit, relight(images, 0.4, torch.Generator().manual_seed(3)))
+    assert torch.all(lit[:, :, :2] == 0.0)
+    # Gain 1 +- 0.4 times tint 1 +- 0.1: 0.5 becomes at most 0.77 and at least 0.27.
+    grey = lit[:, :, 2:]
+    assert grey.min() >= 0.5 * 0.6 * 0.9 - 1e-6 and grey.max() <= 0.5 * 1.4 * 1.1 + 1e-6
+    # Each frame its own exposure, and the whole range drawn, not one factor for the batch.
+    means = grey.mean(dim=(1, 2, 3))
+    assert means.max() - means.min() > 0.3
+    # Highlights burn out rather than leave [0, 1].
+    bright = relight(torch.full((64, 3, 4, 4), 0.9), 0.4, torch.Generator().manual_seed(3))
+    assert bright.max() == 1.0 and bright.min() >= 0.0
 
 
 def write_tiny_set(root: Path, episodes: int = 6, frames: int = 4, side: int = 64) -> None:

@@ -185,3 +185,13 @@ def test_gate_sets_are_built_labelled_and_resumed(gl, tmp_path):
         assert "handle-press-v3" in (out / p.clean / "meta.json").read_text()
         assert "handle-press-v3" in (out / p.path / "pairs.jsonl").read_text()
     assert clean_index.stat().st_mtime_ns == before
+    # ... and so is one of another draw: a new seed is a new test split, never the old frames.
+    split.write_text(
+        TINY_SPLIT.replace('tasks = ["button-press-topdown-v3"]', 'tasks = ["handle-press-v3"]').replace(
+            "seed = 700", "seed = 701"
+        )
+    )
+    build_gate_sets(split, out)
+    for p in test:
+        assert '"seed": 701' in (out / p.clean / "meta.json").read_text()
+    assert clean_index.stat().st_mtime_ns == before

@@ -78,6 +78,7 @@ def train(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     log = (out / "train.log").open("a")
     rng = random.Random(args.seed)
+    light_draws = torch.Generator().manual_seed(args.seed)
     started = time.time()
     best = float("-inf")
     negatives = [i for i, s in enumerate(train_set) if s.target == 0.0]
@@ -108,6 +109,8 @@ def train(args) -> int:
                 if args.flip and rng.random() < 0.5:
                     # Mirrored scenes are scenes too; the paper's corruptions look the same mirrored.
                     images = images.flip(-1)
+                if args.light_gain:
+                    images = relight(images, args.light_gain, light_draws)
                 target = torch.tensor([s.target for s in items])
                 kind = torch.tensor([s.kind for s in items])
                 logit, kind_logits = model(images)
@@ -182,6 +185,19 @@ def selection_score(report: dict) -> float:
     fprs = [v for k, v in report.items() if k.startswith("false_positive_rate")]
     hits = [v for k, v in report.items() if k.startswith("detect:") and v is not None]
     return 2.0 * (1.0 - max(fprs)) + (sum(hits) / len(hits) if hits else 0.0)
+
+
+def relight(images: torch.Tensor, gain: float, generator: torch.Generator) -> torch.Tensor:
+    """Each image scaled by its own exposure gain in 1 +- gain, tinted per channel by up to
+    +- gain / 4, and clipped: a room lit brighter or darker, highlights burnt out.
+
+    The render styles vary the scene's lights before rendering; this varies the rendered frame,
+    so every training frame (clean, corrupted or passed) is seen under many exposures. A corrupted
+    frame relit is still corrupted, a clean one still clean."""
+    n = images.shape[0]
+    scale = 1 + gain * (2 * torch.rand(n, 1, 1, 1, generator=generator) - 1)
+    tint = 1 + gain / 4 * (2 * torch.rand(n, 3, 1, 1, generator=generator) - 1)
+    return (images * scale * tint).clamp(0.0, 1.0)
 
 
 def rescale(images: torch.Tensor, side: int) -> torch.Tensor:
@@ -356,6 +372,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--hard-negative-score", type=float, default=0.3)
     t.add_argument("--cosine", action="store_true", help="cosine learning-rate decay over the epochs")
     t.add_argument("--flip", action="store_true", help="mirror half the batches left-right")
+    t.add_argument("--light-gain", type=float, default=0.0,
+                   help="relight every training frame by a gain in 1 +- this (and a tint), clipped; 0: off")
     t.add_argument("--corrupted-share", type=float, default=1.0,
                    help="share of the corrupted copies drawn afresh each epoch (every clean frame is used)")
     t.add_argument("--threads", type=int, default=1)

@@ -133,11 +133,12 @@ def _record_clean(split: dict, item: PairedSetPlan, out: Path) -> None:
     from crt_bridge.data.recorders import record_libero, record_metaworld
 
     folder = out / item.clean
-    if (folder / DONE).exists() and _holds(folder, item):
+    part = split[item.split]
+    first_episode = part.get("first_episode") if split["benchmark"] == "libero_10" else None
+    if (folder / DONE).exists() and _holds(folder, item, first_episode):
         return
     if folder.exists():
-        shutil.rmtree(folder)  # a run stopped mid-set, or a set of other tasks or style: make it again
-    part = split[item.split]
+        shutil.rmtree(folder)  # a run stopped mid-set, or a set of other tasks, style or draw: make it again
     log.info("gate-sets: recording %s (%d tasks)", item.clean, len(item.tasks))
     common = {"episodes": item.episodes, "seed": item.seed, "width": split["size"], "height": split["size"],
               "cameras": split["cameras"], "every": split["every"], "render_style": item.style}
@@ -162,12 +163,15 @@ def corruption_seed(item: PairedSetPlan, base: int) -> int:
     return (base * 1_000_003 + zlib.crc32(item.path.encode())) % 2**32
 
 
-def _holds(clean: Path, item: PairedSetPlan) -> bool:
-    """Whether the finished clean set ``clean`` is of the plan's tasks and render style."""
+def _holds(clean: Path, item: PairedSetPlan, first_episode: int | None = None) -> bool:
+    """Whether the finished clean set ``clean`` is of the plan's tasks, render style, seed and
+    episode count (and, where given, starts at ``first_episode``: LIBERO's init states)."""
     meta = json.loads((clean / "meta.json").read_text())
-    kept = sum(1 for line in (clean / "episodes.jsonl").read_text().splitlines() if line.strip())
+    episodes = [json.loads(line) for line in (clean / "episodes.jsonl").read_text().splitlines() if line.strip()]
+    starts_right = first_episode is None or min(e["episode"] for e in episodes) == first_episode
     return (meta["tasks"] == list(item.tasks) and meta.get("render_style") == item.style
-            and kept == item.episodes * len(item.tasks))
+            and meta.get("seed") == item.seed and len(episodes) == item.episodes * len(item.tasks)
+            and starts_right)
 
 
 def _pair(item: PairedSetPlan, out: Path, base_seed: int) -> None:
