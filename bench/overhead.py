@@ -97,11 +97,16 @@ def main() -> int:
     parser.add_argument("--cameras", type=int, default=2)
     parser.add_argument("--iters", type=int, default=40)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--models", default=",".join(MODELS), help=f"comma-separated, of: {', '.join(MODELS)}")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
+    unknown = set(args.models.split(",")) - set(MODELS)
+    if unknown:
+        parser.error(f"unknown models {sorted(unknown)}; known: {', '.join(MODELS)}")
     bin_dir = rust_binary("crt-restore-bench", profile="release").parent
     rows = []
-    for label, model in MODELS.items():
+    for label in args.models.split(","):
+        model = MODELS[label]
         for side in [int(s) for s in args.sizes.split(",")]:
             inside = node_times(model, side, args.cameras, args.iters, args.threads)
             rust_run = rust_bench(bin_dir, model, side, args.cameras, args.iters, args.threads)["bare_run_us"]["p50"]

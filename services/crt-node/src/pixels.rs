@@ -3,17 +3,20 @@
 //! model accepts. All of them write into caller-owned buffers so the node reuses its buffers
 //! from frame to frame.
 
+/// Pixels handled per block: the interleaved bytes are split into (or joined from) three planes
+/// of this many on the stack, so the float arithmetic runs over contiguous runs the compiler
+/// vectorizes, where a loop over interleaved triples stays one value at a time.
+const BLOCK: usize = 512;
+
 /// Appends one RGB8 image as a CHW plane triple in [0, 1] to `dst` (one batch entry).
+///
+/// One pass over the image per plane, each appending a contiguous run: no zero-filling of the
+/// buffer first, and a loop the compiler vectorizes. Division, not a multiply by 1/255: the Python
+/// restorer divides, and the two agree bit for bit.
 pub fn rgb8_to_chw(src: &[u8], dst: &mut Vec<f32>) {
-    let pixels = src.len() / 3;
-    let start = dst.len();
-    dst.resize(start + 3 * pixels, 0.0);
-    let (red, rest) = dst[start..].split_at_mut(pixels);
-    let (green, blue) = rest.split_at_mut(pixels);
-    for (i, rgb) in src.chunks_exact(3).enumerate() {
-        red[i] = f32::from(rgb[0]) / 255.0;
-        green[i] = f32::from(rgb[1]) / 255.0;
-        blue[i] = f32::from(rgb[2]) / 255.0;
+    dst.reserve(src.len());
+    for channel in 0..3 {
+        dst.extend(src.chunks_exact(3).map(|rgb| f32::from(rgb[channel]) / 255.0));
     }
 }
 
@@ -22,16 +25,32 @@ pub fn chw_to_rgb8(src: &[f32], dst: &mut [u8]) {
     let pixels = dst.len() / 3;
     let (red, rest) = src.split_at(pixels);
     let (green, blue) = rest.split_at(pixels);
-    for (i, rgb) in dst.chunks_exact_mut(3).enumerate() {
-        rgb[0] = to_u8(red[i]);
-        rgb[1] = to_u8(green[i]);
-        rgb[2] = to_u8(blue[i]);
+    let mut planes = [[0u8; BLOCK]; 3];
+    for (block, triples) in dst[..3 * pixels].chunks_mut(3 * BLOCK).enumerate() {
+        let n = triples.len() / 3;
+        let at = block * BLOCK..block * BLOCK + n;
+        for (plane, values) in planes.iter_mut().zip([&red[at.clone()], &green[at.clone()], &blue[at]]) {
+            for (byte, &value) in plane.iter_mut().zip(values) {
+                *byte = to_u8(value);
+            }
+        }
+        for (i, rgb) in triples.chunks_exact_mut(3).enumerate() {
+            rgb[0] = planes[0][i];
+            rgb[1] = planes[1][i];
+            rgb[2] = planes[2][i];
+        }
     }
 }
 
+/// `(value * 255).round().clamp(0, 255)` as u8, NaN to 0: rounding half away from zero, which the
+/// Python restorer reproduces. Written without `f32::round`, which on the x86-64 baseline is a
+/// call into libm per value (a third of the node's own time on a 360² frame): clamped first, the
+/// value is in [0, 255], where truncation is the floor and `value - floor` is exact.
 fn to_u8(value: f32) -> u8 {
-    // `as u8` saturates and maps NaN to 0, so this cannot overflow.
-    (value * 255.0).round().clamp(0.0, 255.0) as u8
+    let scaled = (value * 255.0).clamp(0.0, 255.0);
+    // `as` truncates, saturates and maps NaN to 0; NaN's fraction compares false below.
+    let floor = scaled as u8;
+    floor + u8::from(scaled - f32::from(floor) >= 0.5)
 }
 
 /// Bilinear resize of an RGB8 image (pixel-centre aligned, like OpenCV's INTER_LINEAR).
@@ -98,6 +117,51 @@ mod tests {
         rgb8_to_chw(&[255, 0, 0], &mut planes);
         rgb8_to_chw(&[0, 0, 255], &mut planes);
         assert_eq!(planes, vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    }
+
+    /// The arithmetic `to_u8` replaces, kept as the reference it must equal.
+    fn to_u8_by_round(value: f32) -> u8 {
+        (value * 255.0).round().clamp(0.0, 255.0) as u8
+    }
+
+    #[test]
+    fn fast_rounding_equals_round_half_away_from_zero() {
+        // Every float near each representable half, the ends, and a dense sweep beyond them.
+        let mut values = vec![f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, 0.0, 1.0, -1e-9];
+        for k in 0..=256 {
+            let half = (k as f32 - 0.5) / 255.0;
+            let mut bits = half.to_bits().saturating_sub(64);
+            for _ in 0..128 {
+                values.push(f32::from_bits(bits));
+                bits += 1;
+            }
+        }
+        values.extend((-2000..300_000).map(|i| i as f32 * 4.1e-6));
+        for value in values {
+            assert_eq!(to_u8(value), to_u8_by_round(value), "{value:e}");
+        }
+    }
+
+    #[test]
+    fn images_of_many_blocks_and_a_partial_one_convert_like_single_pixels() {
+        // 3 blocks and a bit, each pixel converted alone as the reference.
+        let pixels = 3 * BLOCK + 77;
+        let src: Vec<u8> = (0..3 * pixels).map(|i| (i * 7 % 256) as u8).collect();
+        let mut planes = Vec::new();
+        rgb8_to_chw(&src, &mut planes);
+        for (p, rgb) in src.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                assert_eq!(planes[c * pixels + p].to_bits(), (f32::from(rgb[c]) / 255.0).to_bits());
+            }
+        }
+        let shifted: Vec<f32> = planes.iter().map(|v| v * 0.9 + 0.03).collect();
+        let mut back = vec![0; src.len()];
+        chw_to_rgb8(&shifted, &mut back);
+        for (p, rgb) in back.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                assert_eq!(rgb[c], to_u8_by_round(shifted[c * pixels + p]));
+            }
+        }
     }
 
     #[test]
