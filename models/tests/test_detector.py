@@ -14,7 +14,7 @@ import torch
 from PIL import Image
 
 from crt_models.detector import CorruptionDetector
-from crt_models.train_detector import export, relight, train
+from crt_models.train_detector import export, relight, train, zoom
 
 
 def test_any_multiple_of_4_gives_one_score_and_k_kind_logits():
@@ -39,6 +39,20 @@ def test_relighting_scales_each_frame_within_its_gain_and_is_seeded():
     # Highlights burn out rather than leave [0, 1].
     bright = relight(torch.full((64, 3, 4, 4), 0.9), 0.4, torch.Generator().manual_seed(3))
     assert bright.max() == 1.0 and bright.min() >= 0.0
+
+
+def test_zoom_crops_a_window_and_stretches_it_back_seeded():
+    ys, xs = torch.meshgrid(torch.linspace(0, 1, 32), torch.linspace(0, 1, 32), indexing="ij")
+    images = torch.stack([xs, ys, xs * ys]).expand(16, 3, 32, 32).contiguous()
+    zoomed = zoom(images, 0.25, torch.Generator().manual_seed(5))
+    assert zoomed.shape == images.shape
+    assert torch.equal(zoomed, zoom(images, 0.25, torch.Generator().manual_seed(5)))
+    # A window of at least 75 % of the side: the x ramp spans at least 0.75 - a pixel of its range,
+    # at most all of it, and most images are cropped (the ramp no longer spans 0..1).
+    spans = zoomed[:, 0, 0, :].amax(dim=1) - zoomed[:, 0, 0, :].amin(dim=1)
+    assert spans.min() >= 0.75 - 2 / 31 and spans.max() <= 1.0 + 1e-6
+    assert (spans < 0.97).sum() >= 8
+    assert torch.equal(zoom(images, 0.0, torch.Generator().manual_seed(5)), images)
 
 
 def write_tiny_set(root: Path, episodes: int = 6, frames: int = 4, side: int = 64) -> None:

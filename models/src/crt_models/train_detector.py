@@ -111,6 +111,8 @@ def train(args) -> int:
                     images = images.flip(-1)
                 if args.light_gain:
                     images = relight(images, args.light_gain, light_draws)
+                if args.zoom:
+                    images = zoom(images, args.zoom, light_draws)
                 target = torch.tensor([s.target for s in items])
                 kind = torch.tensor([s.kind for s in items])
                 logit, kind_logits = model(images)
@@ -198,6 +200,22 @@ def relight(images: torch.Tensor, gain: float, generator: torch.Generator) -> to
     scale = 1 + gain * (2 * torch.rand(n, 1, 1, 1, generator=generator) - 1)
     tint = 1 + gain / 4 * (2 * torch.rand(n, 3, 1, 1, generator=generator) - 1)
     return (images * scale * tint).clamp(0.0, 1.0)
+
+
+def zoom(images: torch.Tensor, amount: float, generator: torch.Generator) -> torch.Tensor:
+    """Each image cropped to a random window of 1 - u * amount of its side (u uniform in [0, 1]),
+    anywhere in the frame, and stretched back: the camera a little closer or narrower, as a moved
+    mount or another lens would see the scene. The corruptions survive it (a line stays a line,
+    noise stays noise at these factors)."""
+    n, _, h, w = images.shape
+    out = torch.empty_like(images)
+    draws = torch.rand(n, 3, generator=generator)
+    for i, (u, fy, fx) in enumerate(draws.tolist()):
+        ch, cw = max(1, round(h * (1 - u * amount))), max(1, round(w * (1 - u * amount)))
+        top, left = int(fy * (h - ch + 1)), int(fx * (w - cw + 1))
+        window = images[i : i + 1, :, top : top + ch, left : left + cw]
+        out[i] = torch.nn.functional.interpolate(window, size=(h, w), mode="bilinear", align_corners=False)[0]
+    return out
 
 
 def rescale(images: torch.Tensor, side: int) -> torch.Tensor:
@@ -372,6 +390,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--hard-negative-score", type=float, default=0.3)
     t.add_argument("--cosine", action="store_true", help="cosine learning-rate decay over the epochs")
     t.add_argument("--flip", action="store_true", help="mirror half the batches left-right")
+    t.add_argument("--zoom", type=float, default=0.0,
+                   help="crop every training frame to 1 - u * this of its side and stretch it back; 0: off")
     t.add_argument("--light-gain", type=float, default=0.0,
                    help="relight every training frame by a gain in 1 +- this (and a tint), clipped; 0: off")
     t.add_argument("--corrupted-share", type=float, default=1.0,
