@@ -97,11 +97,13 @@ class FeatureMap:
 
     ``image_features`` maps each VISUAL input key to its shape; ``camera_map`` names the camera for a
     feature (default: the feature's own suffix, ``observation.images.corner2`` <- ``corner2``; a
-    policy with one image feature takes the frame's only camera whatever its name)."""
+    policy with one image feature takes the frame's only camera whatever its name);
+    ``instructions``, when the policy names the ones it knows, refuses a frame with another."""
 
     image_features: dict[str, tuple[int, ...]]
     state_dim: int | None = None
     camera_map: dict[str, str] | None = None
+    instructions: tuple[str, ...] | None = None
 
     def camera_for(self, feature: str, cameras: list[str]) -> str:
         if self.camera_map and feature in self.camera_map:
@@ -119,6 +121,10 @@ class FeatureMap:
 
     def observation(self, task: str, images: dict[str, np.ndarray], state, instruction: str = "") -> dict:
         """The un-batched LeRobot observation dict (numpy) for one frame."""
+        if self.instructions is not None and instruction not in self.instructions:
+            raise FeatureMappingError(
+                f"the policy knows the instructions {list(self.instructions)}; the {task} frame says {instruction!r}"
+            )
         cameras = list(images)
         out: dict = {}
         for feature, shape in self.image_features.items():

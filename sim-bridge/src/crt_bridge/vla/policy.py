@@ -5,9 +5,13 @@ Loading (:func:`load_policy`): a local directory saved by LeRobot (``config.json
 (SmolVLA ``lerobot/smolvla_base``, pi0.5 ``lerobot/pi05_base`` or their fine-tunes), which
 ``huggingface_hub`` resolves from its cache when ``HF_HUB_OFFLINE=1`` (set by default here) and
 downloads otherwise. The policy classes come from LeRobot's own factory
-(``get_policy_class(config.type)``); ``crt_pixel`` (ours) registers itself on import. SmolVLA and
-pi0.5 additionally need ``pip install 'lerobot[smolvla]'`` / ``'lerobot[pi]'`` (transformers) and
-their weights, neither of which exists on this offline machine.
+(``get_policy_class(config.type)``); ``crt_pixel`` and ``crt_pixel_mt`` (ours) register themselves
+on import. A policy whose config names the instructions it knows (``crt_pixel_mt``'s
+``instructions``) refuses a frame with another one (:class:`~crt_bridge.vla.features.FeatureMap`).
+SmolVLA and pi0.5 need ``transformers`` (the ``vla`` extra has it) and their weights, which this offline machine
+does not have; pi0.5's real weights also need LeRobot's fork of transformers (not on PyPI).
+``crt-vla-tiny smolvla|pi05 DIR`` (:mod:`crt_bridge.vla.tiny_vla`) writes small random-weight
+directories of both that load here through the same path.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from crt_bridge.bus.frames import frame_images
 from crt_bridge.vla.features import STATE_KEY, FeatureMap
 
 CHECKPOINT_FILES = ("config.json", "model.safetensors")
+# LeRobot's policies that run only on its openpi fork of transformers (they check for it).
+OPENPI_TYPES = ("pi0", "pi05", "pi0_fast")
 
 
 class PolicyLoadError(RuntimeError):
@@ -73,28 +79,50 @@ def load_policy(path_or_id: str, *, device: str = "cpu", camera_map: dict[str, s
         from lerobot.configs.types import FeatureType
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-        import crt_bridge.vla.pixel_policy  # noqa: F401 - registers "crt_pixel"
+        from crt_bridge.vla.pixel_mt_policy import CrtPixelMtPolicy  # registers "crt_pixel_mt"
+        from crt_bridge.vla.pixel_policy import CrtPixelPolicy  # registers "crt_pixel"
     except ImportError as err:
         raise PolicyLoadError(f"LeRobot is not installed ({err}): run scripts/setup.sh (it installs sim-bridge[vla])") \
             from err
     config = PreTrainedConfig.from_pretrained(path)
     config.device = device
-    if config.type == "crt_pixel":
-        from crt_bridge.vla.pixel_policy import CrtPixelPolicy as policy_class
+    ours = {"crt_pixel": CrtPixelPolicy, "crt_pixel_mt": CrtPixelMtPolicy}
+    if config.type in ours:
+        policy_class = ours[config.type]
     else:
         try:
             policy_class = get_policy_class(config.type)
         except (ImportError, ValueError) as err:
             raise PolicyLoadError(f"policy type {config.type!r} cannot be built here: {err}") from err
-    policy = policy_class.from_pretrained(path, config=config)
+    with _built_at_its_sizes(config, path):
+        policy = policy_class.from_pretrained(path, config=config)
     policy.eval()
     preprocessor, postprocessor = make_pre_post_processors(
         config, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}}
     )
     images = {key: tuple(ft.shape) for key, ft in config.input_features.items() if ft.type is FeatureType.VISUAL}
     state = config.input_features.get(STATE_KEY)
-    feature_map = FeatureMap(images, state.shape[0] if state is not None else None, camera_map)
+    instructions = tuple(getattr(config, "instructions", ()) or ()) or None
+    feature_map = FeatureMap(images, state.shape[0] if state is not None else None, camera_map, instructions)
     return LoadedPolicy(policy, preprocessor, postprocessor, feature_map, config.type, path)
+
+
+def _built_at_its_sizes(config, path: str):
+    """How the policy is built: a pi0.5 directory with a ``pi05_sizes.json`` (``crt-vla-tiny pi05``)
+    at its sizes (:mod:`crt_bridge.vla.pi05_sizes`); the openpi family refused before anything is
+    built where LeRobot's fork of transformers is missing; everything else as LeRobot builds it."""
+    from contextlib import nullcontext
+
+    from crt_bridge.vla.pi05_sizes import Pi05Sizes, fork_installed, has_sizes, pi05_sizes
+
+    if config.type == "pi05" and has_sizes(path):
+        return pi05_sizes(Pi05Sizes.read(Path(path)), config.paligemma_variant, config.action_expert_variant)
+    # LeRobot checks for its fork only after building the whole model (pi0.5: 13 GiB in float32).
+    if config.type in OPENPI_TYPES and not fork_installed():
+        raise PolicyLoadError(f"{config.type} needs LeRobot's fork of transformers (branch fix/lerobot_openpi, "
+                              "not on PyPI); this environment has stock transformers. A directory made by "
+                              "crt-vla-tiny pi05 runs without it.")
+    return nullcontext()
 
 
 @dataclass

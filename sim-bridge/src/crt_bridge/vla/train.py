@@ -1,13 +1,26 @@
-"""``crt-vla-train``: behaviour cloning of the ``crt_pixel`` policy on ``crt-vla-collect`` data.
+"""``crt-vla-train``: behaviour cloning of the pixel policies on ``crt-vla-collect`` data.
 
+    # crt_pixel, one task family, from npz folders (the shipped checkpoint's way):
     crt-vla-collect runs/vla/data --task button-press-topdown-v3 --task handle-press-v3 \
         --task coffee-button-v3 --episodes 48
     crt-vla-train runs/vla/data --out runs/vla/policy --epochs 14
+    # crt_pixel_mt, conditioned on the instruction, from a LeRobotDataset:
+    crt-vla-collect runs/vla/mt-data --format lerobot --task reach-v3 --task push-v3 --episodes 60 --size 120 --seed 0
+    crt-vla-train runs/vla/mt-data --out runs/vla/mt-policy --epochs 20 --time-budget-min 60
+    crt-vla-train runs/vla/mt-data --out runs/vla/mt-policy --epochs 20 --resume   # carries on
 
-One loop a reader holds in their head: load the arrays, compute the state statistics (the
-normaliser's, saved with the processors), AdamW with a cosine schedule, MSE on the expert's action,
-a LeRobot-format checkpoint (``config.json``, ``model.safetensors``, ``policy_*processor*.json`` +
-statistics) after every epoch, one JSON line of metrics per epoch. Seeded. No pickle anywhere.
+The data picks the policy: npz folders train ``crt_pixel``, a LeRobotDataset (read through
+``LeRobotDataset``, :mod:`crt_bridge.vla.dataset`) trains ``crt_pixel_mt`` on its instructions.
+
+One loop a reader holds in their head: load the arrays, hold out whole episodes per task for
+validation (``--val-fraction``), compute the state statistics on the training episodes (the
+normaliser's, saved with the processors), AdamW with a cosine schedule, MSE on the expert's
+action. After every epoch: a LeRobot-format checkpoint in ``--out`` (``config.json``,
+``model.safetensors``, ``policy_*processor*.json`` + statistics), LeRobot's ``training_state/``
+beside it (optimizer, scheduler, RNG and step, as safetensors + JSON), and one JSON line of metrics
+(training and validation loss, per task too) on stdout and in ``train.jsonl``. ``--resume``
+continues from that state: the same data and settings, checked, give the same run as one without
+a stop. Seeded. No pickle anywhere.
 """
 
 from __future__ import annotations
@@ -16,97 +29,221 @@ import argparse
 import json
 import math
 import os
+import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+# What a resumed run must share with the run it resumes (besides the data).
+RUN_SETTINGS = ("epochs", "batch_size", "lr", "seed", "val_fraction", "channels", "init")
 
-def load_arrays(folders: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
+
+@dataclass
+class Samples:
+    """Training data in memory: uint8 images [N, 3, H, W], states, actions, a run-wide episode id
+    per sample, and (multi-task data) the sample's instruction as an index into ``instructions``."""
+
+    images: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    episodes: np.ndarray
+    task_ids: np.ndarray | None
+    instructions: list[str] | None
+    camera: str
+    size: int
+    meta: dict
+
+
+def load_npz(folders: list[Path]) -> Samples:
     metas = [json.loads((folder / "collect.json").read_text()) for folder in folders]
     if len({(m["size"], m["camera"]) for m in metas}) != 1:
         raise ValueError("the data folders differ in image size or camera")
     parts = [np.load(path, allow_pickle=False) for folder in folders for path in sorted(folder.glob("*.npz"))]
     if not parts:
         raise FileNotFoundError(f"no .npz in {folders}; run crt-vla-collect first")
-    arrays = {key: np.concatenate([p[key] for p in parts]) for key in ("image", "state", "action")}
+    # Each file numbers its episodes from 0: make them unique across files.
+    offsets = np.cumsum([0] + [int(p["episode"].max()) + 1 for p in parts[:-1]])
+    episodes = np.concatenate([p["episode"].astype(np.int64) + off for p, off in zip(parts, offsets, strict=True)])
     meta = {**metas[0], "seeds": [m["seed"] for m in metas], "tasks": [t for m in metas for t in m["tasks"]]}
-    return arrays, meta
+    images = np.concatenate([p["image"] for p in parts]).transpose(0, 3, 1, 2)
+    return Samples(np.ascontiguousarray(images), np.concatenate([p["state"] for p in parts]),
+                   np.concatenate([p["action"] for p in parts]), episodes, None, None, meta["camera"],
+                   int(meta["size"]), meta)
+
+
+def load_data(paths: list[Path]) -> Samples:
+    from crt_bridge.vla.dataset import is_lerobot_dataset, load_training_arrays
+
+    lerobot = [is_lerobot_dataset(path) for path in paths]
+    if not any(lerobot):
+        return load_npz(paths)
+    if len(paths) != 1:
+        raise ValueError("give one LeRobotDataset (or only crt-vla-collect npz folders)")
+    a = load_training_arrays(paths[0])
+    return Samples(a.images, a.states, a.actions, a.episodes, a.task_ids, a.instructions, a.camera, a.size, a.meta)
+
+
+def split_episodes(samples: Samples, fraction: float, seed: int) -> list[int]:
+    """The held-out episodes: ``round(fraction * n)`` of each task's ``n`` (at least one when
+    ``fraction > 0`` and the task has two), drawn with ``seed``."""
+    if fraction <= 0:
+        return []
+    rng = np.random.default_rng([seed, 11])
+    tasks = samples.task_ids if samples.task_ids is not None else np.zeros(len(samples.episodes), dtype=np.int64)
+    held_out = []
+    for task in np.unique(tasks):
+        episodes = np.unique(samples.episodes[tasks == task])
+        k = min(len(episodes) - 1, max(1, round(fraction * len(episodes))))
+        if k > 0:
+            held_out += sorted(int(e) for e in rng.choice(episodes, size=k, replace=False))
+    return held_out
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="crt-vla-train", description=__doc__.split("\n\n")[0])
+    p.add_argument("data", type=Path, nargs="+", help="crt-vla-collect npz folders, or one LeRobotDataset root")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--epochs", type=int, default=14, help="of the cosine schedule (a resumed run keeps it)")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--val-fraction", type=float, default=None,
+                   help="share of each task's episodes held out for validation (default: 0.1 for a "
+                   "LeRobotDataset, 0 for npz folders, as the shipped crt_pixel was trained)")
+    p.add_argument("--channels", type=int, nargs="+", help="crt_pixel_mt's conv widths (default: the config's)")
+    p.add_argument("--init", type=Path, help="start from this checkpoint's weights (fine-tuning)")
+    p.add_argument("--resume", action="store_true", help="carry on from --out's last epoch (training_state/)")
+    p.add_argument("--snapshot-every", type=int, default=0,
+                   help="also keep every Nth epoch's checkpoint in OUT/epochs/NNN (for the dev protocol to choose)")
+    p.add_argument("--time-budget-min", type=float, default=None,
+                   help="stop after the epoch that passes it (resume later with --resume)")
+    return p
+
+
+def run_settings(args, samples: Samples, held_out: list[int]) -> dict:
+    return {**{name: str(getattr(args, name)) for name in RUN_SETTINGS},
+            "data": [str(path.resolve()) for path in args.data], "samples": len(samples.actions),
+            "held_out_episodes": held_out}
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="crt-vla-train", description=__doc__.split("\n\n")[0])
-    parser.add_argument("data", type=Path, nargs="+", help="crt-vla-collect folders")
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--epochs", type=int, default=14)
-    parser.add_argument("--batch-size", type=int, default=64)
-    parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--init", type=Path, help="start from this checkpoint's weights (fine-tuning)")
-    parser.add_argument("--time-budget-min", type=float, default=None, help="stop after the epoch that passes it")
-    args = parser.parse_args(argv)
+    args = parser().parse_args(argv)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
     import torch
+    from lerobot.utils.train_utils import load_training_state, save_training_state
 
-    from crt_bridge.vla.pixel_policy import CrtPixelPolicy, default_config, make_crt_pixel_pre_post_processors
+    from crt_bridge.vla import pixel_mt_policy, pixel_policy
 
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     try:
-        arrays, meta = load_arrays(args.data)
+        samples = load_data(args.data)
     except (ValueError, FileNotFoundError) as err:
         print(f"crt-vla-train: {err}", file=sys.stderr)
         return 2
-    size, camera = int(meta["size"]), meta["camera"]
-    images = torch.from_numpy(arrays["image"]).permute(0, 3, 1, 2).contiguous()  # uint8 [N,3,H,W]
-    states = torch.from_numpy(arrays["state"])
-    actions = torch.from_numpy(arrays["action"])
-    n = len(actions)
+    multitask = samples.instructions is not None
+    if args.val_fraction is None:
+        args.val_fraction = 0.1 if multitask else 0.0
+    held_out = split_episodes(samples, args.val_fraction, args.seed)
+    is_val = np.isin(samples.episodes, held_out)
+    train_idx = torch.from_numpy(np.flatnonzero(~is_val))
+    val_idx = torch.from_numpy(np.flatnonzero(is_val))
+    settings = run_settings(args, samples, held_out)
+    summary_path = args.out / "training.json"
+    if args.resume:
+        if not (args.out / "training_state").is_dir() or not summary_path.is_file():
+            print(f"crt-vla-train: nothing to resume in {args.out} (no training_state/ or training.json)",
+                  file=sys.stderr)
+            return 2
+        before = json.loads(summary_path.read_text())["settings"]
+        differ = sorted(k for k in set(before) | set(settings) if before.get(k) != settings.get(k))
+        if differ:
+            print(f"crt-vla-train: --resume with other data or settings than {args.out} was trained with: "
+                  + ", ".join(f"{k} {before.get(k)!r} -> {settings.get(k)!r}" for k in differ), file=sys.stderr)
+            return 2
+
+    images = torch.from_numpy(samples.images)  # uint8 [N,3,H,W]
+    states = torch.from_numpy(samples.states)
+    actions = torch.from_numpy(samples.actions)
+    train_states, train_actions = states[train_idx], actions[train_idx]
     stats = {
-        "observation.state": {"mean": states.mean(0), "std": states.std(0).clamp_min(1e-3),
-                              "min": states.min(0).values, "max": states.max(0).values},
-        "action": {"mean": actions.mean(0), "std": actions.std(0), "min": actions.min(0).values,
-                   "max": actions.max(0).values},
+        "observation.state": {"mean": train_states.mean(0), "std": train_states.std(0).clamp_min(1e-3),
+                              "min": train_states.min(0).values, "max": train_states.max(0).values},
+        "action": {"mean": train_actions.mean(0), "std": train_actions.std(0), "min": train_actions.min(0).values,
+                   "max": train_actions.max(0).values},
     }
-    config = default_config(camera, size, lr=args.lr)
-    policy = CrtPixelPolicy(config)
-    if args.init:
+    if multitask:
+        extra = {"channels": tuple(args.channels)} if args.channels else {}
+        config = pixel_mt_policy.default_config(samples.camera, samples.size, samples.instructions, lr=args.lr,
+                                                **extra)
+        policy = pixel_mt_policy.CrtPixelMtPolicy(config)
+        preprocessor, postprocessor = pixel_mt_policy.make_crt_pixel_mt_pre_post_processors(config, stats)
+    else:
+        if args.channels:
+            print("crt-vla-train: --channels is crt_pixel_mt's (LeRobotDataset data)", file=sys.stderr)
+            return 2
+        config = pixel_policy.default_config(samples.camera, samples.size, lr=args.lr)
+        policy = pixel_policy.CrtPixelPolicy(config)
+        preprocessor, postprocessor = pixel_policy.make_crt_pixel_pre_post_processors(config, stats)
+    if args.init or args.resume:
         from safetensors.torch import load_file
 
-        policy.load_state_dict(load_file(str(args.init / "model.safetensors")))
+        policy.load_state_dict(load_file(str((args.out if args.resume else args.init) / "model.safetensors")))
     policy.to(memory_format=torch.channels_last)
-    preprocessor, postprocessor = make_crt_pixel_pre_post_processors(config, stats)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=args.lr, weight_decay=config.weight_decay)
+    n = len(train_idx)
     steps_per_epoch = math.ceil(n / args.batch_size)
     total = steps_per_epoch * args.epochs
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: min(1.0, (step + 1) / 100) * 0.5 * (1 + math.cos(math.pi * min(step / total, 1.0)))
     )
-    state_mean, state_std = stats["observation.state"]["mean"], stats["observation.state"]["std"]
-    image_key = f"observation.images.{camera}"
-    args.out.mkdir(parents=True, exist_ok=True)
-    log = (args.out / "train.jsonl").open("a")
-    tasks = ", ".join(sorted({t["task"] for t in meta["tasks"]}))
-    print(f"crt-vla-train: {n} samples ({tasks}), {sum(p.numel() for p in policy.parameters())} params, "
-          f"init {args.init or 'random'}, {steps_per_epoch} steps/epoch", flush=True)
     generator = torch.Generator().manual_seed(args.seed)
+    first_epoch = 1
+    if args.resume:
+        step, optimizer, schedule = load_training_state(args.out, optimizer, schedule)  # + the RNG states
+        first_epoch = step // steps_per_epoch + 1
+        for _ in range(first_epoch - 1):  # the epoch orders drawn so far
+            torch.randperm(n, generator=generator)
+    state_mean, state_std = stats["observation.state"]["mean"], stats["observation.state"]["std"]
+    image_key = f"observation.images.{samples.camera}"
+    task_ids = torch.from_numpy(samples.task_ids) if multitask else None
+
+    def batch_of(idx):
+        batch = {
+            image_key: (images[idx].float() / 255.0).contiguous(memory_format=torch.channels_last),
+            "observation.state": (states[idx] - state_mean) / state_std,
+            "action": actions[idx],
+        }
+        if multitask:
+            batch["task"] = [samples.instructions[i] for i in task_ids[idx].tolist()]
+        return batch
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary = {"policy": config.type, "params": sum(p.numel() for p in policy.parameters()), "data": samples.meta,
+               "instructions": samples.instructions, "train_samples": n, "val_samples": len(val_idx),
+               "settings": settings, "args": {k: str(v) for k, v in vars(args).items()}}
+    if not args.resume:
+        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    log = (args.out / "train.jsonl").open("a")
+    tasks = samples.instructions if multitask else sorted({t["task"] for t in samples.meta["tasks"]})
+    print(f"crt-vla-train: {config.type}, {summary['params']} params; {n} training samples, {len(val_idx)} "
+          f"validation ({len(held_out)} held-out episodes); tasks: {', '.join(tasks)}; {steps_per_epoch} steps/epoch; "
+          f"{'resuming at epoch ' + str(first_epoch) if args.resume else 'init ' + str(args.init or 'random')}",
+          flush=True)
     start = time.monotonic()
-    for epoch in range(1, args.epochs + 1):
+    for epoch in range(first_epoch, args.epochs + 1):
+        epoch_start = time.monotonic()
         policy.train()
-        order = torch.randperm(n, generator=generator)
+        order = train_idx[torch.randperm(n, generator=generator)]
         losses, l1s = [], []
         for i in range(steps_per_epoch):
-            idx = order[i * args.batch_size : (i + 1) * args.batch_size]
-            batch = {
-                image_key: (images[idx].float() / 255.0).contiguous(memory_format=torch.channels_last),
-                "observation.state": (states[idx] - state_mean) / state_std,
-                "action": actions[idx],
-            }
-            loss, info = policy.forward(batch)
+            loss, info = policy.forward(batch_of(order[i * args.batch_size : (i + 1) * args.batch_size]))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
@@ -115,19 +252,55 @@ def main(argv: list[str] | None = None) -> int:
             losses.append(loss.item())
             l1s.append(info["l1"])
         row = {"epoch": epoch, "loss": float(np.mean(losses)), "l1": float(np.mean(l1s)),
-               "lr": schedule.get_last_lr()[0], "elapsed_s": round(time.monotonic() - start, 1)}
+               "lr": schedule.get_last_lr()[0]}
+        if len(val_idx):
+            row.update(validate(policy, batch_of, val_idx, args.batch_size, task_ids, samples.instructions))
+        row["epoch_s"] = round(time.monotonic() - epoch_start, 1)
+        row["elapsed_s"] = round(time.monotonic() - start, 1)
+        pixel_policy.save_checkpoint(policy, preprocessor, postprocessor, args.out)
+        save_training_state(args.out, epoch * steps_per_epoch, contiguous(optimizer), schedule)
+        if args.snapshot_every and epoch % args.snapshot_every == 0:
+            snapshot = args.out / "epochs" / f"{epoch:03d}"
+            shutil.rmtree(snapshot, ignore_errors=True)
+            pixel_policy.save_checkpoint(policy, preprocessor, postprocessor, snapshot)
         print(json.dumps(row), flush=True)
         log.write(json.dumps(row) + "\n")
         log.flush()
-        policy.save_pretrained(args.out)
-        preprocessor.save_pretrained(args.out)
-        postprocessor.save_pretrained(args.out)
         if args.time_budget_min and time.monotonic() - start > 60 * args.time_budget_min:
-            print(f"crt-vla-train: time budget reached after epoch {epoch}", flush=True)
+            print(f"crt-vla-train: time budget reached after epoch {epoch}; --resume carries on", flush=True)
             break
-    summary = {"data": meta, "args": {k: str(v) for k, v in vars(args).items()}, "samples": n}
-    (args.out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
     return 0
+
+
+def contiguous(optimizer):
+    """LeRobot's ``save_optimizer_state`` (safetensors) refuses strided tensors, and the Adam moments
+    of the channels-last conv weights are channels-last: packed in place (the values unchanged)."""
+    for state in optimizer.state.values():
+        for key, value in state.items():
+            if hasattr(value, "is_contiguous") and not value.is_contiguous():
+                state[key] = value.contiguous()
+    return optimizer
+
+
+def validate(policy, batch_of, val_idx, batch_size: int, task_ids, instructions) -> dict:
+    """Loss on the held-out episodes (no augmentation), in all and per task."""
+    import torch
+    import torch.nn.functional as F
+
+    policy.eval()
+    errors = []
+    with torch.no_grad():
+        for i in range(0, len(val_idx), batch_size):
+            batch = batch_of(val_idx[i : i + batch_size])
+            pred = policy.predict_action_chunk(batch)[:, 0]
+            errors.append(F.mse_loss(pred, batch["action"], reduction="none").mean(1))
+    errors = torch.cat(errors)
+    out = {"val_loss": float(errors.mean())}
+    if task_ids is not None:
+        tasks = task_ids[val_idx]
+        out["val_loss_by_task"] = {instructions[t]: round(float(errors[tasks == t].mean()), 6)
+                                   for t in tasks.unique().tolist()}
+    return out
 
 
 if __name__ == "__main__":

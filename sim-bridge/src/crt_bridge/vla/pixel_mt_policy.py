@@ -1,0 +1,185 @@
+"""``crt_pixel_mt``: the pixel policy for many tasks, conditioned on the instruction.
+
+One checkpoint for every task it was trained on. The instruction (the ``task`` string LeRobot
+passes with a batch, the frame's ``instruction`` on the bus) picks a learned task embedding from a
+vocabulary saved in the config (``instructions``, sorted); an instruction outside it is an
+:class:`UnknownInstruction` error, never a silent default. Everything else is ``crt_pixel``'s
+(:mod:`crt_bridge.vla.pixel_policy`): the same LeRobot config / policy / processor plumbing, the
+same inputs (one camera image, Meta-World's 4-float proprioception), the same random-shift
+augmentation, the same spatial soft-argmax keypoints and ``tanh`` head. What differs:
+
+- **Task conditioning, twice.** FiLM (Perez et al. 2018) after every conv block's GroupNorm:
+  ``x * (1 + gamma(task)) + beta(task)``, initialised to the identity, so each task can pick which
+  feature maps (and so which keypoints) matter: a drawer handle, a window handle, a puck. And the
+  embedding again at the head, beside the keypoints and the state.
+- **Capacity for ten tasks:** wider conv stem (32-64-96-128 channels, 128 keypoints) and head (512).
+
+Not here (yet): action chunking; the head predicts one action per frame, as ``crt_pixel`` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor, nn
+
+from crt_bridge.vla.pixel_policy import (
+    CrtPixelConfig,
+    make_crt_pixel_pre_post_processors,
+    random_shift,
+    save_checkpoint,
+    spatial_soft_argmax,
+)
+
+
+class UnknownInstruction(ValueError):
+    """An instruction the policy was not trained on."""
+
+
+@PreTrainedConfig.register_subclass("crt_pixel_mt")
+@dataclass
+class CrtPixelMtConfig(CrtPixelConfig):
+    channels: tuple[int, ...] = (32, 64, 96, 128)
+    strides: tuple[int, ...] = (2, 2, 2, 1)
+    hidden: int = 512
+    task_dim: int = 32
+    # The vocabulary: the instructions it was trained on, sorted; the embedding row is the index.
+    instructions: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.instructions = tuple(self.instructions)
+        if not self.instructions:
+            raise ValueError("crt_pixel_mt needs the instructions it is trained on (config.instructions)")
+        if len(set(self.instructions)) != len(self.instructions):
+            raise ValueError(f"config.instructions has duplicates: {list(self.instructions)}")
+
+
+def make_crt_pixel_mt_pre_post_processors(config: CrtPixelMtConfig, dataset_stats=None):
+    """``crt_pixel``'s pipelines (the ``task`` string passes through them untouched); named so
+    LeRobot's plugin factory finds it for the type ``crt_pixel_mt``."""
+    return make_crt_pixel_pre_post_processors(config, dataset_stats)
+
+
+class PixelMtNet(nn.Module):
+    def __init__(self, config: CrtPixelMtConfig, state_dim: int, action_dim: int):
+        super().__init__()
+        self.embedding = nn.Embedding(len(config.instructions), config.task_dim)
+        self.convs, self.norms, self.films = nn.ModuleList(), nn.ModuleList(), nn.ModuleList()
+        c_in = 3
+        for i, (c_out, stride) in enumerate(zip(config.channels, config.strides, strict=True)):
+            k = 5 if i == 0 else 3
+            self.convs.append(nn.Conv2d(c_in, c_out, k, stride=stride, padding=k // 2))
+            self.norms.append(nn.GroupNorm(8, c_out))
+            film = nn.Linear(config.task_dim, 2 * c_out)
+            nn.init.zeros_(film.weight)
+            nn.init.zeros_(film.bias)  # the identity at the start: gamma = beta = 0
+            self.films.append(film)
+            c_in = c_out
+        self.head = nn.Sequential(
+            nn.Linear(2 * c_in + state_dim + config.task_dim, config.hidden), nn.GELU(),
+            nn.Linear(config.hidden, config.hidden), nn.GELU(),
+            nn.Linear(config.hidden, action_dim),
+        )
+
+    def forward(self, image: Tensor, state: Tensor, task: Tensor) -> Tensor:
+        embedding = self.embedding(task)
+        x = (image - 0.5) / 0.25
+        last = len(self.convs) - 1
+        for i, (conv, norm, film) in enumerate(zip(self.convs, self.norms, self.films, strict=True)):
+            gamma, beta = film(embedding)[:, :, None, None].chunk(2, dim=1)
+            x = norm(conv(x)) * (1 + gamma) + beta
+            if i != last:  # keypoints from the last block's raw (conditioned) logits
+                x = F.gelu(x)
+        keypoints = spatial_soft_argmax(x)
+        return torch.tanh(self.head(torch.cat([keypoints, state, embedding], dim=1)))
+
+
+class CrtPixelMtPolicy(PreTrainedPolicy):
+    config_class = CrtPixelMtConfig
+    name = "crt_pixel_mt"
+
+    def __init__(self, config: CrtPixelMtConfig, **kwargs: Any):
+        super().__init__(config)
+        config.validate_features()
+        self.image_key = next(iter(config.image_features))
+        self._index = {instruction: i for i, instruction in enumerate(config.instructions)}
+        self.net = PixelMtNet(config, config.robot_state_feature.shape[0], config.action_feature.shape[0])
+
+    def task_indices(self, tasks: list[str] | str | None, batch_size: int) -> Tensor:
+        """The embedding rows of a batch's instructions; :class:`UnknownInstruction` for one the
+        policy was not trained on (or none given)."""
+        if tasks is None:
+            raise UnknownInstruction("crt_pixel_mt needs the task's instruction (the batch's 'task')")
+        if isinstance(tasks, str):
+            tasks = [tasks] * batch_size
+        unknown = sorted({task for task in tasks if task not in self._index})
+        if unknown:
+            raise UnknownInstruction(f"crt_pixel_mt was not trained on the instruction(s) {unknown}; it knows "
+                                     f"{list(self.config.instructions)}")
+        return torch.tensor([self._index[task] for task in tasks], device=self.net.embedding.weight.device)
+
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def reset(self) -> None:
+        """Stateless (one observation, one action): nothing is carried across steps."""
+
+    def _predict(self, batch: dict[str, Any], image: Tensor | None = None) -> Tensor:
+        image = batch[self.image_key] if image is None else image
+        return self.net(image, batch[OBS_STATE], self.task_indices(batch.get("task"), image.shape[0]))
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        return self._predict(batch)[:, None]  # [B, 1, A]: a chunk of one
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        self.eval()
+        return self._predict(batch)
+
+    def forward(self, batch: dict[str, Any]) -> tuple[Tensor, dict]:
+        """MSE on the expert's action; the batch names each sample's task by its instruction
+        (``task``, a list of strings, as LeRobot's loader gives it)."""
+        image = batch[self.image_key]
+        if self.training:
+            image = random_shift(image, self.config.shift_pixels)
+        pred = self._predict(batch, image)
+        target = batch[ACTION]
+        if target.ndim == 3:
+            target = target[:, 0]
+        loss = F.mse_loss(pred, target)
+        return loss, {"l1": (pred - target).abs().mean().item()}
+
+
+def default_config(camera: str, size: int, instructions: list[str], state_dim: int = 4, action_dim: int = 4,
+                   **kwargs) -> CrtPixelMtConfig:
+    return CrtPixelMtConfig(
+        device="cpu",
+        input_features={
+            f"observation.images.{camera}": PolicyFeature(type=FeatureType.VISUAL, shape=(3, size, size)),
+            OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(state_dim,)),
+        },
+        output_features={ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,))},
+        instructions=tuple(sorted(instructions)),
+        push_to_hub=False,
+        **kwargs,
+    )
+
+
+def random_checkpoint(out, instructions: list[str], *, camera: str = "corner2", size: int = 120, seed: int = 0,
+                      **kwargs) -> None:
+    """A seeded, untrained checkpoint with unit statistics, for tests of the loading path and the bus."""
+    torch.manual_seed(seed)
+    config = default_config(camera, size, instructions, **kwargs)
+    policy = CrtPixelMtPolicy(config)
+    stats = {OBS_STATE: {"mean": torch.zeros(4), "std": torch.ones(4)},
+             ACTION: {"mean": torch.zeros(4), "std": torch.ones(4)}}
+    save_checkpoint(policy, *make_crt_pixel_mt_pre_post_processors(config, stats), out)
