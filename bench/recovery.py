@@ -119,15 +119,16 @@ def wait_for(condition, what: str, patience: float):
 @dataclass(frozen=True)
 class Bus:
     """How every process joins the bus: the loopback default on ``port`` (this script, first on it,
-    holds the rendezvous), or as a client of the router listening on ``port``."""
+    holds the rendezvous), or as a client of the router listening on ``host``:``port``."""
 
     router: bool
     port: int
     client_config: Path = CLIENT_CONFIG
+    host: str = "127.0.0.1"
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
+        return f"tcp/{self.host}:{self.port}"
 
     def node_args(self) -> list[str]:
         """The bus options of a node (Rust and Python take the same)."""
@@ -179,6 +180,11 @@ class Camera(threading.Thread):
     def start_episode(self, episode: int) -> None:
         with self._lock:
             self.episode, self.step = episode, 0
+
+    def pause(self) -> None:
+        """Publishes nothing until the next ``start_episode``."""
+        with self._lock:
+            self.episode = None
 
     def steps(self, episode: int) -> int:
         with self._lock:

@@ -13,7 +13,7 @@ VENV=${VENV:-.venv}
 # --- system packages -------------------------------------------------------------------------
 # EGL/OSMesa: headless MuJoCo rendering for the simulator bridges.
 # openssl: deploy/tls/make-certs.sh (the TLS/access-control test makes its certificates with it).
-APT_PACKAGES=(libegl1 libegl-mesa0 libgbm1 libgl1-mesa-dri libopengl0 libosmesa6 openssl)
+APT_PACKAGES=(libegl1 libegl-mesa0 libgbm1 libgl1-mesa-dri libopengl0 libosmesa6 nftables openssl)
 if [[ -z "${CRT_SKIP_APT:-}" ]]; then
   missing=()
   for package in "${APT_PACKAGES[@]}"; do

@@ -165,6 +165,27 @@ def test_stale_frames_and_other_episodes_are_never_acted_on_twice():
     assert picked(failover.restored(frame(0, 210, episode=7))) == [(0, "restored")]
 
 
+def test_a_late_frame_of_the_episode_before_is_stale_after_the_next_episode_began():
+    """A jittery link delivers episode 0's last restored frame after episode 1's first corrupted
+    one: the camera sent it earlier, so acting on it would be an older step after a newer one."""
+
+    def sent(step: int, at_ms: float, episode: int, camera_ms: float) -> Received[Frame]:
+        received = frame(step, at_ms, episode)
+        received.message.hops.add(node="sim-bridge", recv_unix_ns=int(camera_ms * MS), send_unix_ns=int(camera_ms * MS))
+        return received
+
+    failover = Failover(FALLBACK, frame_period_s=PERIOD_MS / 1e3)
+    failover.lost = True  # acting on every corrupted frame as it comes
+    assert picked(failover.corrupted(sent(149, 500, 0, camera_ms=400))) == [(149, "corrupted")]
+    assert picked(failover.corrupted(sent(0, 533, 1, camera_ms=433))) == [(0, "corrupted")]
+    # Not acted on (it still says the restorer is back), nor is a late corrupted frame of episode 0.
+    assert picked(failover.restored(sent(149, 560, 0, camera_ms=400))) == []
+    assert failover.corrupted(sent(148, 561, 0, camera_ms=367)) == [] and failover.next_deadline_ns() is None
+    # The same episode id sent again later (another condition of an evaluation) is new.
+    assert failover.corrupted(sent(0, 900, 0, camera_ms=800)) == []
+    assert picked(failover.restored(sent(0, 910, 0, camera_ms=800))) == [(0, "restored")]
+
+
 def test_what_waits_is_bounded():
     failover = Failover(HOLD, frame_period_s=PERIOD_MS / 1e3)
     for step in range(WAITING_WINDOW + 5):

@@ -115,6 +115,7 @@ class Failover:
                              f"{self.deadline_periods}")
         self._waiting: OrderedDict[tuple[int, int], _Waiting] = OrderedDict()
         self._current: tuple[int, int] | None = None  # the (episode, step) acted on last
+        self._current_sent_ns: int | None = None  # when the camera sent that frame (its first hop)
         self._intervals: deque[float] = deque(maxlen=PERIOD_WINDOW)
         self._last_arrival: tuple[int, int, int] | None = None
 
@@ -135,7 +136,7 @@ class Failover:
         restorer is lost under ``fallback``, is acted on at once)."""
         frame = received.message
         step = (frame.episode, frame.step)
-        if self.stopped or not self._is_new(*step) or step in self._waiting:
+        if self.stopped or not self._is_new(frame) or step in self._waiting:
             return []
         self._forget_other_episodes(frame.episode)
         self._measure(frame.episode, frame.step, received.recv_unix_ns)
@@ -165,7 +166,7 @@ class Failover:
             after = "" if waited_ms is None else f", {waited_ms:.0f} ms after its corrupted frame"
             out.append(Event(BACK, frame.episode, frame.step, received.recv_unix_ns,
                              f"a restored frame arrived again{after}", waited_ms))
-        if self._is_new(frame.episode, frame.step):
+        if self._is_new(frame):
             out.append(self._act(received, keys.CAM_RESTORED))
         return out
 
@@ -207,12 +208,19 @@ class Failover:
     def state(self) -> str:
         return "stopped" if self.stopped else "lost" if self.lost else "ok"
 
-    def _is_new(self, episode: int, step: int) -> bool:
-        # Episodes do not interleave on the bus (a bridge runs one at a time) and their ids are not
-        # in order (the warm-up's is the largest): another episode's frame is new; in the same
-        # episode, only a later step is.
+    def _is_new(self, frame: Frame) -> bool:
+        # In the same episode, only a later step is new. Episode ids are not in order (the warm-up's
+        # is the largest, an evaluation runs an id again under another condition), so another
+        # episode's frame is new unless the camera sent it before the frame acted on last: a bridge
+        # runs one episode at a time, but a jittery link can deliver a late restored frame of the
+        # episode before after the next episode's first corrupted one (bench/wire_faults.py).
         current = self._current
-        return current is None or episode != current[0] or step > current[1]
+        if current is None:
+            return True
+        if frame.episode == current[0]:
+            return frame.step > current[1]
+        sent = _camera_sent_ns(frame)
+        return sent is None or self._current_sent_ns is None or sent > self._current_sent_ns
 
     def _act(self, received: Received[Frame], key: str) -> Pick:
         frame = received.message
@@ -221,6 +229,7 @@ class Failover:
             if step[1] < frame.step:  # superseded: acting on it now would be a stale action
                 self.counts.unanswered_steps += 1
         self._current = (frame.episode, frame.step)
+        self._current_sent_ns = _camera_sent_ns(frame)
         if key == keys.CAM_RESTORED:
             self.counts.restored_frames += 1
         else:
@@ -237,3 +246,8 @@ class Failover:
         if self.lost or last is None or last[0] != episode or step <= last[1]:
             return
         self._intervals.append((recv_ns - last[2]) / 1e9 / (step - last[1]))
+
+
+def _camera_sent_ns(frame: Frame) -> int | None:
+    """When the frame's first hop (the camera) sent it; None for a frame without hops."""
+    return frame.hops[0].send_unix_ns if frame.hops else None
