@@ -150,6 +150,19 @@ def test_the_period_is_measured_from_the_frames_while_the_restorer_delivers():
     assert failover.period_s == pytest.approx(PERIOD_MS / 1e3)
 
 
+def test_the_period_is_the_cameras_even_when_frames_arrive_bunched():
+    """A jittery link delivers frames in bursts: the period is read from when the camera sent them."""
+    failover = Failover(FALLBACK)
+    for step in range(12):
+        arrival_ms = 200 * (step // 4) + step  # four at a time, 1 ms apart, every 200 ms
+        received = frame(step, arrival_ms)
+        received.message.hops.add(node="sim-bridge", recv_unix_ns=step * PERIOD_MS * MS,
+                                  send_unix_ns=step * PERIOD_MS * MS)
+        failover.corrupted(received)
+        failover.restored(frame(step, arrival_ms + 0.5))
+    assert failover.period_s == pytest.approx(PERIOD_MS / 1e3)
+
+
 def test_stale_frames_and_other_episodes_are_never_acted_on_twice():
     failover = Failover(FALLBACK, frame_period_s=PERIOD_MS / 1e3)
     healthy(failover, range(3))

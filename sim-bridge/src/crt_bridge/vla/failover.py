@@ -16,12 +16,16 @@ The first restored frame that arrives while the restorer is lost, of any step, e
 return is an :class:`Event` (the node logs, records and counts it).
 
 The frame period is ``frame_period_s`` when given, else measured from the corrupted frames: the
-median of the last ``PERIOD_WINDOW`` step-to-step arrival intervals, taken only while the restorer
+median of the last ``PERIOD_WINDOW`` step-to-step intervals of the camera's send stamps (the
+frame's first hop; the arrival time for a frame without hops), taken only while the restorer
 delivers (the wait after a loss, or a lockstep bridge's action timeout, is not the camera's period);
 until ``PERIOD_MIN_SAMPLES`` intervals are measured it is ``UNMEASURED_PERIOD_S`` (the first few
-arrivals can come bunched, and a period taken from two of them would make the deadline tiny). In
-lockstep the measured period is the loop's step time, which contains the restore itself, so a
-healthy restorer is inside the deadline.
+arrivals can come bunched, and a period taken from two of them would make the deadline tiny).
+Send stamps, not arrivals: a jittery link delivers frames in bunches, and a period measured from
+their arrivals collapsed to 3.5 ms at 30 Hz under 50 ms of jitter (bench/wire_faults.py), making
+every restored frame "missing". In lockstep the measured period is the loop's step time (the
+camera sends the next step when the action came), which contains the restore itself, so a healthy
+restorer is inside the deadline.
 
 Pure: no bus and no clock of its own. Times are the bus's Unix nanoseconds (those of the frames'
 ``recv_unix_ns``, stamped on arrival), passed in, so every decision can be tested with made-up times.
@@ -139,7 +143,7 @@ class Failover:
         if self.stopped or not self._is_new(frame) or step in self._waiting:
             return []
         self._forget_other_episodes(frame.episode)
-        self._measure(frame.episode, frame.step, received.recv_unix_ns)
+        self._measure(frame.episode, frame.step, _camera_sent_ns(frame) or received.recv_unix_ns)
         if self.lost and self.policy == FALLBACK:
             # The steps still waiting for the restorer are answered first, oldest first: left
             # waiting, this newer frame would supersede them and they would go unanswered.
@@ -241,11 +245,11 @@ class Failover:
             del self._waiting[step]
             self.counts.unanswered_steps += 1
 
-    def _measure(self, episode: int, step: int, recv_ns: int) -> None:
-        last, self._last_arrival = self._last_arrival, (None if self.lost else (episode, step, recv_ns))
+    def _measure(self, episode: int, step: int, sent_ns: int) -> None:
+        last, self._last_arrival = self._last_arrival, (None if self.lost else (episode, step, sent_ns))
         if self.lost or last is None or last[0] != episode or step <= last[1]:
             return
-        self._intervals.append((recv_ns - last[2]) / 1e9 / (step - last[1]))
+        self._intervals.append((sent_ns - last[2]) / 1e9 / (step - last[1]))
 
 
 def _camera_sent_ns(frame: Frame) -> int | None:
