@@ -104,6 +104,8 @@ def trained(tmp_path_factory):
             hard_negative_score=0.3,
             cosine=False,
             flip=False,
+            light_gain=0.0,
+            zoom=0.0,
             corrupted_share=1.0,
         )
     )
@@ -207,7 +209,7 @@ def test_a_split_file_detector_records_its_threshold_and_what_it_trained_on(tmp_
     out = tmp_path / "run"
     args = Namespace(data=None, sets=str(sets), out=str(out), epochs=3, batch_size=8, lr=3e-3, width=8, seed=0,
                      scales=[32], scales_val=[32], hard_negative_repeat=1, hard_negative_score=0.3, cosine=True,
-                     flip=True, corrupted_share=0.8)
+                     flip=True, corrupted_share=0.8, light_gain=0.2, zoom=0.1)
     assert train(args) == 0
     log = [json.loads(line) for line in (out / "train.log").read_text().splitlines()]
     assert {"threshold", "hard_negatives", "restored:brightness@3@32"} <= set(log[-1])
