@@ -16,7 +16,10 @@ const BLOCK: usize = 512;
 pub fn rgb8_to_chw(src: &[u8], dst: &mut Vec<f32>) {
     dst.reserve(src.len());
     for channel in 0..3 {
-        dst.extend(src.chunks_exact(3).map(|rgb| f32::from(rgb[channel]) / 255.0));
+        dst.extend(
+            src.chunks_exact(3)
+                .map(|rgb| f32::from(rgb[channel]) / 255.0),
+        );
     }
 }
 
@@ -29,7 +32,11 @@ pub fn chw_to_rgb8(src: &[f32], dst: &mut [u8]) {
     for (block, triples) in dst[..3 * pixels].chunks_mut(3 * BLOCK).enumerate() {
         let n = triples.len() / 3;
         let at = block * BLOCK..block * BLOCK + n;
-        for (plane, values) in planes.iter_mut().zip([&red[at.clone()], &green[at.clone()], &blue[at]]) {
+        for (plane, values) in
+            planes
+                .iter_mut()
+                .zip([&red[at.clone()], &green[at.clone()], &blue[at]])
+        {
             for (byte, &value) in plane.iter_mut().zip(values) {
                 *byte = to_u8(value);
             }
@@ -127,14 +134,19 @@ mod tests {
     #[test]
     fn fast_rounding_equals_round_half_away_from_zero() {
         // Every float near each representable half, the ends, and a dense sweep beyond them.
-        let mut values = vec![f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, 0.0, 1.0, -1e-9];
+        let mut values = vec![
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -0.0,
+            0.0,
+            1.0,
+            -1e-9,
+        ];
         for k in 0..=256 {
             let half = (k as f32 - 0.5) / 255.0;
-            let mut bits = half.to_bits().saturating_sub(64);
-            for _ in 0..128 {
-                values.push(f32::from_bits(bits));
-                bits += 1;
-            }
+            let first = half.to_bits().saturating_sub(64);
+            values.extend((first..first + 128).map(f32::from_bits));
         }
         values.extend((-2000..300_000).map(|i| i as f32 * 4.1e-6));
         for value in values {
@@ -151,7 +163,10 @@ mod tests {
         rgb8_to_chw(&src, &mut planes);
         for (p, rgb) in src.chunks_exact(3).enumerate() {
             for c in 0..3 {
-                assert_eq!(planes[c * pixels + p].to_bits(), (f32::from(rgb[c]) / 255.0).to_bits());
+                assert_eq!(
+                    planes[c * pixels + p].to_bits(),
+                    (f32::from(rgb[c]) / 255.0).to_bits()
+                );
             }
         }
         let shifted: Vec<f32> = planes.iter().map(|v| v * 0.9 + 0.03).collect();
