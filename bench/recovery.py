@@ -537,14 +537,9 @@ def summary(kills: list[Kill], period_ms: float) -> dict:
     return out
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--victim", choices=VICTIMS, default="crt-node", help="the process killed and restarted")
-    parser.add_argument("--kills", type=int, default=24)
-    parser.add_argument("--rate-hz", type=float, default=30.0)
-    parser.add_argument("--down-s", type=float, default=1.0, help="the victim stays dead this long")
-    parser.add_argument("--warm-s", type=float, default=2.0, help="healthy steps before each kill, in seconds")
-    parser.add_argument("--tail-s", type=float, default=1.0, help="steps after the return, in seconds")
+def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
+    """The graph's own settings, shared with bench/wire_faults.py: task and frames, corruption,
+    model, and crt-vla's policy and failover deadline."""
     parser.add_argument("--task", default="metaworld/button-press-topdown-v3")
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--corruption", default="gaussian-noise:0.2")
@@ -553,6 +548,17 @@ def main() -> int:
     parser.add_argument("--deadline-periods", type=float, default=2.0, help="crt-vla's --loss-deadline-periods")
     parser.add_argument("--policy.path", dest="policy_path", type=Path,
                         default=REPO / "sim-bridge/checkpoints/metaworld-pixel")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--victim", choices=VICTIMS, default="crt-node", help="the process killed and restarted")
+    parser.add_argument("--kills", type=int, default=24)
+    parser.add_argument("--rate-hz", type=float, default=30.0)
+    parser.add_argument("--down-s", type=float, default=1.0, help="the victim stays dead this long")
+    parser.add_argument("--warm-s", type=float, default=2.0, help="healthy steps before each kill, in seconds")
+    parser.add_argument("--tail-s", type=float, default=1.0, help="steps after the return, in seconds")
+    add_graph_arguments(parser)
     parser.add_argument("--client-config", type=Path, default=CLIENT_CONFIG,
                         help="--victim router: every client's Zenoh config (its connect endpoint is replaced)")
     parser.add_argument("--profile", choices=("release", "debug"), default="release",

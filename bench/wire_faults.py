@@ -60,7 +60,7 @@ from pathlib import Path
 
 import netfaults
 from netfaults import PORT, ROUTER_ADDRESS, Impairment, Wire
-from recovery import CLIENT_CONFIG, ROUTER_CONFIG, ROUTER_PROGRAM, Bus, Nodes, wait_for
+from recovery import CLIENT_CONFIG, ROUTER_CONFIG, ROUTER_PROGRAM, Bus, Nodes, add_graph_arguments, wait_for
 from wire_probes import FAILOVER, NODES
 
 from crt_bridge.binaries import profile_of, rust_binary
@@ -450,14 +450,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0, help="the relays' delay draws (nft's loss draws are not seeded)")
     parser.add_argument("--rate-hz", type=float, default=30.0)
     parser.add_argument("--episode-steps", type=int, default=150)
-    parser.add_argument("--task", default="metaworld/button-press-topdown-v3")
-    parser.add_argument("--size", type=int, default=128)
-    parser.add_argument("--corruption", default="gaussian-noise:0.2")
-    parser.add_argument("--model", type=Path, default=REPO / "models/metaworld.onnx")
-    parser.add_argument("--crt-threads", type=int, default=1)
-    parser.add_argument("--deadline-periods", type=float, default=2.0, help="crt-vla's --loss-deadline-periods")
-    parser.add_argument("--policy.path", dest="policy_path", type=Path,
-                        default=REPO / "sim-bridge/checkpoints/metaworld-pixel")
+    add_graph_arguments(parser)
     parser.add_argument("--client-config", type=Path, default=CLIENT_CONFIG)
     parser.add_argument("--profile", choices=("release", "debug"), default="release")
     parser.add_argument("--bin-dir", help="where the Rust nodes are (overrides --profile)")
