@@ -3,11 +3,6 @@
 //! model accepts. All of them write into caller-owned buffers so the node reuses its buffers
 //! from frame to frame.
 
-/// Pixels handled per block: the interleaved bytes are split into (or joined from) three planes
-/// of this many on the stack, so the float arithmetic runs over contiguous runs the compiler
-/// vectorizes, where a loop over interleaved triples stays one value at a time.
-const BLOCK: usize = 512;
-
 /// Appends one RGB8 image as a CHW plane triple in [0, 1] to `dst` (one batch entry).
 ///
 /// One pass over the image per plane, each appending a contiguous run: no zero-filling of the
@@ -28,24 +23,10 @@ pub fn chw_to_rgb8(src: &[f32], dst: &mut [u8]) {
     let pixels = dst.len() / 3;
     let (red, rest) = src.split_at(pixels);
     let (green, blue) = rest.split_at(pixels);
-    let mut planes = [[0u8; BLOCK]; 3];
-    for (block, triples) in dst[..3 * pixels].chunks_mut(3 * BLOCK).enumerate() {
-        let n = triples.len() / 3;
-        let at = block * BLOCK..block * BLOCK + n;
-        for (plane, values) in
-            planes
-                .iter_mut()
-                .zip([&red[at.clone()], &green[at.clone()], &blue[at]])
-        {
-            for (byte, &value) in plane.iter_mut().zip(values) {
-                *byte = to_u8(value);
-            }
-        }
-        for (i, rgb) in triples.chunks_exact_mut(3).enumerate() {
-            rgb[0] = planes[0][i];
-            rgb[1] = planes[1][i];
-            rgb[2] = planes[2][i];
-        }
+    for (rgb, ((&r, &g), &b)) in dst.chunks_exact_mut(3).zip(red.iter().zip(green).zip(blue)) {
+        rgb[0] = to_u8(r);
+        rgb[1] = to_u8(g);
+        rgb[2] = to_u8(b);
     }
 }
 
@@ -155,9 +136,9 @@ mod tests {
     }
 
     #[test]
-    fn images_of_many_blocks_and_a_partial_one_convert_like_single_pixels() {
-        // 3 blocks and a bit, each pixel converted alone as the reference.
-        let pixels = 3 * BLOCK + 77;
+    fn a_large_image_converts_like_single_pixels() {
+        // Each pixel converted alone as the reference.
+        let pixels = 3 * 512 + 77;
         let src: Vec<u8> = (0..3 * pixels).map(|i| (i * 7 % 256) as u8).collect();
         let mut planes = Vec::new();
         rgb8_to_chw(&src, &mut planes);
