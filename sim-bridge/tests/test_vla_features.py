@@ -32,6 +32,12 @@ def test_libero_state_turns_the_quaternion_into_axis_angle():
         proprio_state("libero_10/0", state[:7])
 
 
+def test_libero_privileged_scene_after_the_state_never_reaches_the_policy():
+    state = [0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0, 0.04, -0.04]
+    scene = [9.0] * 40  # what --privileged-state appends for the scripted experts
+    np.testing.assert_array_equal(proprio_state("libero_10/3", state + scene), proprio_state("libero_10/3", state))
+
+
 def test_image_becomes_chw_float_in_unit_range_and_is_resized_to_the_feature():
     pixels = np.zeros((120, 120, 3), dtype=np.uint8)
     pixels[..., 0] = 255

@@ -65,12 +65,15 @@ def make_simulator(
     height: int,
     cameras: list[str] | None = None,
     render_quality: str | None = None,
+    privileged_state: bool = False,
 ) -> Simulator:
     """Builds the simulator of ``task``: ``metaworld/<env-name>`` or ``libero_10/<index>``.
 
     ``render_quality`` (None: the simulator's default): LIBERO ``"default"`` (robosuite's settings,
     the frames the shipped LIBERO models were trained on) or ``"fast"``; Meta-World renders with
-    the fast settings only, so it takes ``"fast"`` or None."""
+    the fast settings only, so it takes ``"fast"`` or None. ``privileged_state``: LIBERO's state
+    goes on with the task's privileged scene (what its scripted expert reads,
+    :mod:`crt_bridge.sim.libero_scene`); Meta-World's state is its full observation already."""
     if render_quality not in (None, *RENDER_QUALITIES):
         raise ValueError(f"unknown render quality {render_quality!r}; expected one of: {', '.join(RENDER_QUALITIES)}")
     benchmark, _, name = task.partition("/")
@@ -79,12 +82,15 @@ def make_simulator(
 
         if render_quality == "default":
             raise ValueError("Meta-World renders with the fast settings only (--render-quality fast)")
+        if privileged_state:
+            raise ValueError("Meta-World's state is its full observation already: --privileged-state is for LIBERO")
         return MetaWorldSim(name, seed=seed, width=width, height=height, cameras=cameras)
     if benchmark == "libero_10":
         from crt_bridge.sim.libero import LiberoSim
 
         quality = {} if render_quality is None else {"render_quality": render_quality}
-        return LiberoSim(name, seed=seed, width=width, height=height, cameras=cameras, **quality)
+        return LiberoSim(name, seed=seed, width=width, height=height, cameras=cameras,
+                         privileged_state=privileged_state, **quality)  # fmt: skip
     raise ValueError(f"unknown task {task!r}: expected metaworld/<task>-v3 or libero_10/<0..9>")
 
 

@@ -1,9 +1,15 @@
-"""``crt-expert``: the Meta-World scripted expert as a bus node.
+"""``crt-expert``: the scripted experts as a bus node, Meta-World's and LIBERO-10's.
 
-Subscribes frames (``robot/cam/raw`` by default) and answers each with the action of
-``metaworld.policies`` for the frame's task, on ``robot/action``, for the frame's episode and step.
-The scripted policies read the privileged observation, not pixels: the bridge puts the full
-39-float Meta-World observation in ``Frame.state``, and that is what drives them here.
+Subscribes frames (``robot/cam/raw`` by default) and answers each with the scripted expert's
+action for the frame's task, on ``robot/action``, for the frame's episode and step. The experts
+read the privileged state, not pixels:
+
+- Meta-World (``metaworld.policies``): the bridge puts the full 39-float observation in
+  ``Frame.state``.
+- LIBERO-10 (:mod:`crt_bridge.sim.libero_expert`): ``crt-sim --privileged-state`` puts the task's
+  privileged scene in ``Frame.state`` after the 9 proprio floats
+  (:mod:`crt_bridge.sim.libero_scene`); one expert per episode, made again when the frame's
+  episode changes or its step is 0 (LIBERO's experts have state: the skill they are in).
 
     crt-expert                      # until interrupted
     crt-expert --count 200          # answer 200 frames, then exit
@@ -22,7 +28,7 @@ from crt_bridge.logs import setup_logging
 
 log = logging.getLogger(__name__)
 
-NODE = "metaworld-expert"
+NODE = "scripted-expert"  # Meta-World and LIBERO experts answer under one name
 STATE_LEN = 39
 
 
@@ -50,6 +56,42 @@ class MetaWorldExpert:
         return np.asarray(self._policies[name].get_action(state), dtype=np.float32)
 
 
+class LiberoExperts:
+    """``action(task, state, episode, step)`` for ``libero_10/<i>`` tasks: the scripted expert of
+    the frame's episode (a new one at each new episode, or at step 0)."""
+
+    def __init__(self):
+        self._episode: tuple[str, int] | None = None
+        self._expert = None
+
+    def action(self, task: str, state, episode: int, step: int) -> np.ndarray:
+        from crt_bridge.sim.libero_expert import Expert
+        from crt_bridge.sim.libero_scene import layout_for
+
+        benchmark, _, index = task.partition("/")
+        if benchmark != "libero_10" or not index.isdigit() or not 0 <= int(index) < 10:
+            raise ValueError(f"no scripted expert for task {task!r} (LIBERO-10 tasks libero_10/0..9 only)")
+        if self._expert is None or self._episode != (task, episode) or step == 0:
+            self._expert = Expert(layout_for(task))
+            self._episode = (task, episode)
+        return self._expert.act(state)
+
+
+class Experts:
+    """Dispatches a frame to its benchmark's expert; each is made on its first frame."""
+
+    def __init__(self):
+        self._metaworld: MetaWorldExpert | None = None
+        self._libero: LiberoExperts | None = None
+
+    def action(self, frame) -> np.ndarray:
+        if frame.task.startswith("libero_10/"):
+            self._libero = self._libero or LiberoExperts()
+            return self._libero.action(frame.task, frame.state, frame.episode, frame.step)
+        self._metaworld = self._metaworld or MetaWorldExpert()
+        return self._metaworld.action(frame.task, frame.state)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="crt-expert", description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames-key", default=keys.CAM_RAW, help="where frames come from")
@@ -60,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging(log.name)
 
-    expert = MetaWorldExpert()
+    experts = Experts()
     session = open_session_from_args(args)
     try:
         frames = LatestSubscriber.frames(session, args.frames_key)
@@ -74,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
             frame = received.message
             try:
-                vector = expert.action(frame.task, frame.state)
+                vector = experts.action(frame)
             except ValueError as err:
                 log.warning("episode %d step %d: %s", frame.episode, frame.step, err)
                 continue

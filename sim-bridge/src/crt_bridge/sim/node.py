@@ -3,6 +3,7 @@
     crt-sim --task reach-v3 --episodes 5 --width 224 --height 224          # Meta-World MT1
     crt-sim --benchmark mt50 --episodes 1 --results mt50.jsonl              # all 50 tasks
     crt-sim --task libero_10/3 --episodes 2                                 # LIBERO-10, 360²
+    crt-sim --task libero_10/5 --privileged-state      # + the scene, for crt-expert (no policy)
 
 One Frame per control step on ``robot/cam/raw`` (every camera, the state, the instruction, task,
 episode and step ids, the seed, this node's hop); the Action for that step from ``robot/action``.
@@ -38,6 +39,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--render-quality", choices=RENDER_QUALITIES,
                    help="LIBERO: default (robosuite's settings, what the shipped LIBERO models saw) or fast "
                         "(no multisampling, shadows, reflections); Meta-World is always fast")  # fmt: skip
+    p.add_argument("--privileged-state", action="store_true",
+                   help="LIBERO: the frame's state goes on, after its 9 proprio floats, with the task's privileged "
+                        "scene (object, fixture and region poses, fixture joints) that crt-expert reads; policies "
+                        "must not see it")  # fmt: skip
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--action-timeout-s", type=float, default=5.0, help="lockstep: wait this long for each action")
     p.add_argument("--on-timeout", choices=("continue", "end"), default="continue", help="lockstep: after a timeout")
@@ -89,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
             height = args.height or width
             try:
                 sim = make_simulator(task, seed=args.seed, width=width, height=height, cameras=args.camera,
-                                     render_quality=args.render_quality)  # fmt: skip
+                                     render_quality=args.render_quality,
+                                     privileged_state=args.privileged_state)  # fmt: skip
             except ValueError as err:
                 print(f"crt-sim: {err}", file=sys.stderr)
                 return 2

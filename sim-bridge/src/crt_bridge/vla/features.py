@@ -53,8 +53,11 @@ def proprio_state(task: str, state) -> np.ndarray:
             raise FeatureMappingError(f"Meta-World state has {state.shape[0]} floats; need at least 4")
         return state[METAWORLD_PROPRIO]
     if benchmark == "libero_10":
-        if state.shape[0] != 9:
-            raise FeatureMappingError(f"LIBERO state has {state.shape[0]} floats; the bridge sends 9")
+        # The bridge sends 9 floats (eef pos, quat, gripper qpos); with --privileged-state the
+        # scene's vector follows them, which a policy must never see.
+        if state.shape[0] < 9:
+            raise FeatureMappingError(f"LIBERO state has {state.shape[0]} floats; the bridge sends at least 9")
+        state = state[:9]
         return np.concatenate([state[:3], quat_to_axis_angle(state[3:7]), state[7:9]]).astype(np.float32)
     return state
 
