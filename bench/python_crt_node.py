@@ -18,6 +18,7 @@ import time
 from collections import deque
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, now_unix_ns, open_session
+from crt_bridge.bus.session import frame_pool
 from crt_bridge.bus.frames import frame_images
 from crt_bridge.bus.health import HealthServer, component, counters, latency_summary
 from crt_bridge.bus.wire import NodeHealth, RestorationStatus
@@ -54,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     restorer = Restorer(Generator(model, model_id=stem, threads=args.threads))
     session = open_session(port=args.zenoh_port)
     frames = LatestSubscriber.frames(session, args.input)
-    publisher = HopPublisher(session, args.output, args.name)
+    # The Rust node's transport: the loopback default's shared memory, a pool of its own.
+    publisher = HopPublisher(session, args.output, args.name, shm=frame_pool())
     inference_us: deque[float] = deque(maxlen=SAMPLES)
     hop_us: deque[float] = deque(maxlen=SAMPLES)
     published = 0

@@ -205,6 +205,9 @@ def without_shared_memory(config: Path, out: Path) -> Path:
     between two processes that both have it (the Python ones here) over /dev/shm, which network
     namespaces do not separate: the frames would bypass the wire. Between hosts there is none."""
     text = config.read_text()
+    if "shared_memory: { enabled: false }" in text:  # the shipped router configs: off already
+        out.write_text(text)
+        return out
     if text.count("transport: {") != 1:
         raise ValueError(f"{config}: expected one `transport: {{` section to add shared_memory to")
     out.write_text(text.replace("transport: {", "transport: {\n    shared_memory: { enabled: false },"))

@@ -122,3 +122,42 @@ def test_the_rust_tap_survives_hostile_payloads_from_python(port, rust_bin, spaw
     stats = tap.stderr.read()
     assert "rejected: 3" in stats, stats
     print(stats, file=sys.stderr)
+
+
+def _python_frames_to_crt_hop_listen(port, rust_bin, spawn, tmp_path, shm: str) -> tuple[dict, object]:
+    """Three two-camera frames from the Python publisher (with a pool when ``shm`` is on) to the
+    Rust ``crt-hop-listen``, one at a time; its JSON result and the Python pool."""
+    from crt_bridge.bus.session import frame_pool
+
+    out = tmp_path / f"hop-{shm}.json"
+    listener = spawn(rust_bin("crt-hop-listen"), "--zenoh-port", str(port), "--shm", shm, "--key", "test/shm",
+                     "--frames", "3", "--warmup", "0", "--timeout-s", "20", "--json", str(out))
+    wait_for_line(listener.stderr, "ready", listener)
+    session = open_session(port=port, shm=shm)
+    try:
+        pool = frame_pool(shm=shm)
+        publisher = HopPublisher(session, "test/shm", "py-source", shm=pool)
+        acks = LatestSubscriber.actions(session, "test/shm/ack")
+        assert publisher.wait_for_subscriber(10), "crt-hop-listen never matched"
+        for step in range(3):
+            publisher.publish(synthetic_frame(step, 120, 120, ["agentview", "wrist"]), now_unix_ns())
+            ack = acks.recv(timeout=20)
+            assert ack is not None and ack.message.step == step, f"frame {step} not acknowledged"
+    finally:
+        session.close()
+    assert listener.wait(timeout=20) == 0, listener.stderr.read()
+    return json.loads(out.read_text()), pool
+
+
+def test_python_frames_reach_rust_in_shared_memory_when_it_is_on(port, rust_bin, spawn, tmp_path):
+    result, pool = _python_frames_to_crt_hop_listen(port, rust_bin, spawn, tmp_path, "on")
+    assert result["shm"] is True
+    assert result["arrived_in_shm"] == 3, result
+    assert (pool.written, pool.fallbacks) == (3, 0)
+
+
+def test_with_shared_memory_off_python_frames_reach_rust_as_bytes(port, rust_bin, spawn, tmp_path):
+    result, pool = _python_frames_to_crt_hop_listen(port, rust_bin, spawn, tmp_path, "off")
+    assert pool is None
+    assert result["shm"] is False
+    assert result["arrived_in_shm"] == 0, result

@@ -12,6 +12,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // Maps (NodeHealth's counters by kind, its settings) as BTreeMap: sorted, so a report
         // encodes to the same bytes and prints in the same order every time.
         .btree_map(["."])
+        // Pixels as `bytes::Bytes`: decoded from a `Bytes` payload they are a view into it (a
+        // shared-memory buffer or the transport's own), not a copy; see `subscriber.rs`.
+        .bytes([".crt.v1.Image.data"])
         .compile_fds(descriptors)?;
     Ok(())
 }

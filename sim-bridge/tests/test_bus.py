@@ -65,6 +65,29 @@ def test_environment_endpoints_override_like_the_rust_nodes(monkeypatch):
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:9002", "tcp/127.0.0.1:9003"]
 
 
+def test_shared_memory_follows_the_switch_the_environment_and_the_config(monkeypatch):
+    from crt_bridge.bus.session import shm_enabled
+
+    monkeypatch.delenv("CRT_ZENOH_SHM", raising=False)
+    assert shm_enabled(session_config())  # the loopback default
+    assert not shm_enabled(session_config(shm="off"))
+    assert not shm_enabled(session_config(zenoh_config=str(DEPLOY / "router.json5")))
+    assert shm_enabled(session_config(zenoh_config=str(DEPLOY / "router.json5"), shm="on"))
+    monkeypatch.setenv("CRT_ZENOH_SHM", "off")
+    assert not shm_enabled(session_config())
+    with pytest.raises(ValueError, match="'on' or 'off'"):
+        session_config(shm="maybe")
+
+
+def test_a_pool_too_small_for_a_message_sends_it_as_bytes_and_counts_it():
+    from crt_bridge.bus.shm import ShmPool
+
+    pool = ShmPool(64 << 10)
+    small, large = b"x" * 1000, b"y" * (128 << 10)
+    assert bytes(pool.payload(small)) == small and pool.written == 1
+    assert pool.payload(large) is large and pool.fallbacks == 1
+
+
 def test_a_missing_config_file_is_a_clear_error():
     with pytest.raises(ValueError, match="/nonexistent/zenoh.json5"):
         session_config(zenoh_config="/nonexistent/zenoh.json5")

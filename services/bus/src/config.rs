@@ -20,6 +20,9 @@ pub const DEFAULT_PORT: u16 = 7447;
 /// frame is refused by the transport before it is reassembled in memory.
 pub const MAX_MESSAGE_SIZE: usize = 64 << 20;
 
+/// Where a Zenoh config turns shared memory on or off.
+pub const SHM_ENABLED: &str = "transport/shared_memory/enabled";
+
 /// Which form of the loopback default a node runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LoopbackRole {
@@ -57,6 +60,23 @@ pub struct BusArgs {
         value_name = "ENDPOINT"
     )]
     pub connect: Vec<String>,
+
+    /// Shared memory with nodes on this host: `on` or `off`; unset, what the config says (on in
+    /// the loopback default, off in the deploy files, which span hosts).
+    #[arg(long, env = "CRT_ZENOH_SHM", value_name = "on|off")]
+    pub shm: Option<Switch>,
+
+    /// Size of a frame publisher's shared-memory pool, in MiB (when shared memory is on;
+    /// default 32).
+    #[arg(long, env = "CRT_ZENOH_SHM_POOL_MB", value_name = "MIB")]
+    pub shm_pool_mb: Option<usize>,
+}
+
+/// A yes/no command-line switch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Switch {
+    On,
+    Off,
 }
 
 impl BusArgs {
@@ -91,7 +111,47 @@ impl BusArgs {
         if !self.connect.is_empty() {
             insert(&mut config, "connect/endpoints", &json_list(&self.connect))?;
         }
+        if let Some(shm) = self.shm {
+            let enabled = if shm == Switch::On { "true" } else { "false" };
+            insert(&mut config, SHM_ENABLED, enabled)?;
+        }
         Ok(config)
+    }
+
+    /// Whether the session these options describe offers shared memory to its peers.
+    pub fn shm_enabled(&self) -> Result<bool> {
+        let config = self.zenoh_config(LoopbackRole::Joiner)?;
+        Ok(config
+            .get_json(SHM_ENABLED)
+            .is_ok_and(|value| value == "true"))
+    }
+
+    /// The shared-memory pool a node that publishes frames encodes them into, when shared memory
+    /// is on (`None` when it is off, or when the host cannot give the pool its memory). Logged,
+    /// so a node's log says which path its frames take.
+    pub fn frame_pool(&self) -> Result<Option<std::sync::Arc<crate::ShmPool>>> {
+        if !self.shm_enabled()? {
+            tracing::info!("shared memory off: frames go over the network path");
+            return Ok(None);
+        }
+        let bytes = self
+            .shm_pool_mb
+            .map_or(crate::shm::DEFAULT_POOL_BYTES, |mib| mib << 20);
+        match crate::ShmPool::new(bytes) {
+            Ok(pool) => {
+                tracing::info!(
+                    pool_mib = bytes >> 20,
+                    "shared memory on: frames written into a pool for receivers on this host"
+                );
+                Ok(Some(std::sync::Arc::new(pool)))
+            }
+            // A host whose /dev/shm is too small (a container's 64 MiB default, say) still runs
+            // the pipeline, over the network path.
+            Err(err) => {
+                tracing::warn!("{err:#}; frames go over the network path");
+                Ok(None)
+            }
+        }
     }
 
     /// Opens the session these options describe. On the loopback default, takes the rendezvous
@@ -159,7 +219,12 @@ pub fn loopback_config(port: u16, role: LoopbackRole) -> Result<zenoh::Config> {
             scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: true }} }},
             // The transport's frame-size cap (zenoh's default is 1 GiB): a larger message is
             // dropped on receipt before reassembly. Equal to Limits::max_payload_bytes.
-            transport: {{ link: {{ rx: {{ max_message_size: {MAX_MESSAGE_SIZE} }} }} }},
+            // Shared memory with the other nodes of this host (zenoh probes each peer for it
+            // and falls back to TCP where the probe fails). `--shm off` turns it off.
+            transport: {{
+                link: {{ rx: {{ max_message_size: {MAX_MESSAGE_SIZE} }} }},
+                shared_memory: {{ enabled: true }},
+            }},
         }}"#
     );
     zenoh::Config::from_json5(&json5)
@@ -191,6 +256,7 @@ mod tests {
         "scouting/multicast/enabled",
         "scouting/gossip/enabled",
         "transport/link/rx/max_message_size",
+        SHM_ENABLED,
     ];
 
     #[test]
@@ -247,6 +313,34 @@ mod tests {
                     MAX_MESSAGE_SIZE.to_string(),
                     "{} does not cap messages",
                     path.display()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn shared_memory_is_on_in_the_loopback_default_and_off_in_configs_that_span_hosts() {
+        assert!(BusArgs::loopback(9100).shm_enabled().unwrap());
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/zenoh");
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            if name.ends_with(".json5") && !name.starts_with("loopback-") {
+                let args = BusArgs {
+                    zenoh_config: Some(path.clone()),
+                    ..BusArgs::default()
+                };
+                assert!(
+                    !args.shm_enabled().unwrap(),
+                    "{name} turns shared memory on"
+                );
+                let forced = BusArgs {
+                    shm: Some(Switch::On),
+                    ..args
+                };
+                assert!(
+                    forced.shm_enabled().unwrap(),
+                    "--shm on does not reach {name}"
                 );
             }
         }

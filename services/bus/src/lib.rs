@@ -11,6 +11,7 @@
 //! - [`validate`]: decoding with limits, so a hostile payload is a counted rejection, not a crash;
 //! - [`subscriber`]: a latest-only subscriber (sensor-data semantics: keep the newest, count drops);
 //! - [`publisher`]: a publisher that appends this node's hop before it sends;
+//! - [`shm`]: a publisher's shared-memory pool, for nodes on one host (frames written once);
 //! - [`query`]: asking a node's queryable, retried until discovery has carried it to us;
 //! - [`health`]: the one health report (`crt.v1.NodeHealth`) every node serves, and reading it;
 //! - [`shutdown`] and [`logging`]: SIGINT/SIGTERM handling and `tracing` set-up.
@@ -22,6 +23,7 @@ pub mod keys;
 pub mod logging;
 pub mod publisher;
 pub mod query;
+pub mod shm;
 pub mod shutdown;
 pub mod subscriber;
 pub mod validate;
@@ -29,6 +31,7 @@ pub mod wire;
 
 pub use config::{BusArgs, LoopbackRole};
 pub use publisher::HopPublisher;
+pub use shm::ShmPool;
 pub use subscriber::{LatestSubscriber, Received, SubscriberStats};
 pub use validate::{Limits, Rejection, WireMessage};
 

@@ -1,9 +1,13 @@
 //! A publisher that stamps this node's hop on every message it sends.
 
+use std::sync::Arc;
+
 use anyhow::Result;
 use prost::Message;
+use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 
+use crate::shm::ShmPool;
 use crate::wire::{now_unix_ns, HasHops, Hop};
 
 /// Publishes one key as one named node.
@@ -11,9 +15,13 @@ use crate::wire::{now_unix_ns, HasHops, Hop};
 /// Frames are sent with congestion control BLOCK: dropping a frame silently inside the transport
 /// would break lockstep evaluation, and the latest-only subscribers already bound what a slow
 /// consumer holds. Express mode sends each message at once instead of batching it.
+///
+/// With a [`ShmPool`] ([`HopPublisher::with_shm`]) each message is encoded straight into shared
+/// memory; receivers on this host then read it in place.
 pub struct HopPublisher {
     node: String,
     publisher: zenoh::pubsub::Publisher<'static>,
+    shm: Option<Arc<ShmPool>>,
 }
 
 impl HopPublisher {
@@ -27,7 +35,24 @@ impl HopPublisher {
         Ok(Self {
             node: node.to_owned(),
             publisher,
+            shm: None,
         })
+    }
+
+    /// Encodes every message into `pool` from now on (`None`: into plain buffers).
+    pub fn with_shm(mut self, pool: Option<Arc<ShmPool>>) -> Self {
+        self.shm = pool;
+        self
+    }
+
+    /// The shared-memory pool messages are encoded into, if any.
+    pub fn shm(&self) -> Option<&ShmPool> {
+        self.shm.as_deref()
+    }
+
+    /// This publisher's [`crate::shm::health_settings`].
+    pub fn shm_settings(&self) -> Vec<(String, String)> {
+        crate::shm::health_settings(self.shm())
     }
 
     /// Appends `Hop { node, recv_unix_ns, send: now }` to `message` and publishes it.
@@ -44,8 +69,12 @@ impl HopPublisher {
             recv_unix_ns,
             send_unix_ns: now_unix_ns(),
         });
+        let payload: ZBytes = match &self.shm {
+            Some(pool) => pool.encode(message),
+            None => message.encode_to_vec().into(),
+        };
         self.publisher
-            .put(message.encode_to_vec())
+            .put(payload)
             .await
             .map_err(|err| anyhow::anyhow!("cannot publish on {}: {err}", self.key()))
     }

@@ -12,6 +12,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use anyhow::Result;
+use bytes::Bytes;
 use tokio::sync::Notify;
 use zenoh::bytes::ZBytes;
 
@@ -31,6 +32,8 @@ pub struct Received<T> {
 #[derive(Debug, Default)]
 pub struct SubscriberStats {
     arrived: AtomicU64,
+    /// Of those, the payloads that came as a reference into a sender's shared memory.
+    arrived_in_shm: AtomicU64,
     accepted: AtomicU64,
     dropped: AtomicU64,
     rejected: AtomicU64,
@@ -48,6 +51,11 @@ pub struct StatsSnapshot {
 }
 
 impl SubscriberStats {
+    /// Payloads that arrived in a sender's shared memory (read in place) rather than as bytes.
+    pub fn arrived_in_shm(&self) -> u64 {
+        self.arrived_in_shm.load(Ordering::Relaxed)
+    }
+
     pub fn snapshot(&self) -> StatsSnapshot {
         StatsSnapshot {
             arrived: self.arrived.load(Ordering::Relaxed),
@@ -100,6 +108,11 @@ impl<T: WireMessage> LatestSubscriber<T> {
                     recv_unix_ns: now_unix_ns(),
                 };
                 callback_stats.arrived.fetch_add(1, Ordering::Relaxed);
+                if pending.payload.as_shm().is_some() {
+                    callback_stats
+                        .arrived_in_shm
+                        .fetch_add(1, Ordering::Relaxed);
+                }
                 if lock(&callback_slot.latest).replace(pending).is_some() {
                     callback_stats.dropped.fetch_add(1, Ordering::Relaxed);
                 }
@@ -122,8 +135,9 @@ impl<T: WireMessage> LatestSubscriber<T> {
     pub async fn recv(&self) -> Received<T> {
         loop {
             let pending = self.next_pending().await;
-            let bytes = pending.payload.to_bytes();
-            match T::decode_checked(&bytes, &self.limits) {
+            let bytes = in_place(pending.payload);
+            let len = bytes.len();
+            match T::decode_checked_in_place(bytes, &self.limits) {
                 Ok(message) => {
                     self.stats.accepted.fetch_add(1, Ordering::Relaxed);
                     return Received {
@@ -136,7 +150,7 @@ impl<T: WireMessage> LatestSubscriber<T> {
                     tracing::warn!(
                         key = %self.key,
                         kind = rejection.kind(),
-                        bytes = bytes.len(),
+                        bytes = len,
                         "rejected payload: {rejection}"
                     );
                 }
@@ -165,10 +179,74 @@ impl<T: WireMessage> LatestSubscriber<T> {
     }
 }
 
+/// The payload as one [`Bytes`] without copying it when it is one contiguous buffer (a
+/// shared-memory buffer, or a message that came in one piece), so the images decoded from it
+/// are views into it; a payload in several pieces is joined into a new buffer.
+fn in_place(payload: ZBytes) -> Bytes {
+    if payload.slices().nth(1).is_none() {
+        Bytes::from_owner(Contiguous(payload))
+    } else {
+        Bytes::from(payload.to_bytes().into_owned())
+    }
+}
+
+/// A [`ZBytes`] of at most one slice, as bytes. Holding it keeps the buffer alive (for shared
+/// memory: out of the publisher's pool) until the last view into it is dropped.
+struct Contiguous(ZBytes);
+
+impl AsRef<[u8]> for Contiguous {
+    fn as_ref(&self) -> &[u8] {
+        self.0.slices().next().unwrap_or(&[])
+    }
+}
+
 /// Locks a mutex, recovering the data if a panicking thread poisoned it: counters and a
 /// mailbox stay meaningful either way.
 fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     mutex
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::{Encoding, Frame, Image};
+    use crate::{ShmPool, WireMessage};
+
+    #[test]
+    fn a_shared_memory_payload_is_decoded_in_place() {
+        let pool = ShmPool::new(1 << 20).unwrap();
+        let sent = Frame {
+            images: vec![Image {
+                camera: "agentview".into(),
+                width: 32,
+                height: 32,
+                encoding: Encoding::Rgb8 as i32,
+                data: vec![7u8; 32 * 32 * 3].into(),
+            }],
+            ..Frame::default()
+        };
+        let payload = pool.encode(&sent);
+        let buffer = payload
+            .as_shm()
+            .expect("in the pool")
+            .as_ref()
+            .as_ptr_range();
+        let frame = Frame::decode_checked_in_place(in_place(payload), &Limits::default()).unwrap();
+        assert_eq!(frame, sent);
+        let pixels = frame.images[0].data.as_ptr_range();
+        assert!(
+            buffer.contains(&pixels.start) && pixels.end <= buffer.end,
+            "the pixels were copied out of the shared buffer"
+        );
+    }
+
+    #[test]
+    fn a_payload_in_pieces_is_joined() {
+        let mut writer = ZBytes::writer();
+        writer.append(ZBytes::from(vec![1u8, 2]));
+        writer.append(ZBytes::from(vec![3u8]));
+        assert_eq!(&in_place(writer.finish())[..], &[1, 2, 3]);
+    }
 }

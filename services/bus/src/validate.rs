@@ -90,17 +90,16 @@ pub trait WireMessage: Message + Default + Send + 'static {
     /// Checks a decoded message for what protobuf itself cannot: geometry, counts, lengths.
     fn validate(&self, limits: &Limits) -> Result<(), Rejection>;
 
-    /// Size check, decode, validate: the only way bus payloads become messages.
+    /// Size check, decode, validate: the only way bus payloads become messages. Image bytes are
+    /// copied out of `payload`.
     fn decode_checked(payload: &[u8], limits: &Limits) -> Result<Self, Rejection> {
-        if payload.len() > limits.max_payload_bytes {
-            return Err(Rejection::PayloadTooLarge {
-                len: payload.len(),
-                max: limits.max_payload_bytes,
-            });
-        }
-        let message = Self::decode(payload).map_err(|err| Rejection::Malformed(err.to_string()))?;
-        message.validate(limits)?;
-        Ok(message)
+        decode_buf(payload, limits)
+    }
+
+    /// [`WireMessage::decode_checked`] reading in place: image bytes are views into `payload`
+    /// (how [`crate::LatestSubscriber`] reads a frame out of shared memory).
+    fn decode_checked_in_place(payload: bytes::Bytes, limits: &Limits) -> Result<Self, Rejection> {
+        decode_buf(payload, limits)
     }
 }
 
@@ -127,6 +126,18 @@ impl WireMessage for Action {
     fn validate(&self, limits: &Limits) -> Result<(), Rejection> {
         check_vector("action", self.action.len(), limits)
     }
+}
+
+fn decode_buf<M: WireMessage, B: bytes::Buf>(payload: B, limits: &Limits) -> Result<M, Rejection> {
+    if payload.remaining() > limits.max_payload_bytes {
+        return Err(Rejection::PayloadTooLarge {
+            len: payload.remaining(),
+            max: limits.max_payload_bytes,
+        });
+    }
+    let message = M::decode(payload).map_err(|err| Rejection::Malformed(err.to_string()))?;
+    message.validate(limits)?;
+    Ok(message)
 }
 
 /// Checks one image's header against its bytes.
@@ -181,7 +192,7 @@ mod tests {
             width,
             height,
             encoding: Encoding::Rgb8 as i32,
-            data: vec![7; len],
+            data: vec![7; len].into(),
         }
     }
 

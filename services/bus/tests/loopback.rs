@@ -133,7 +133,7 @@ async fn hostile_payloads_are_counted_and_the_next_good_frame_arrives() {
             width: 100_000,
             height: 100_000,
             encoding: Encoding::Rgb8 as i32,
-            data: vec![0; 12],
+            data: vec![0; 12].into(),
         }],
         ..Frame::default()
     }
@@ -250,4 +250,52 @@ async fn nodes_racing_for_the_rendezvous_still_meet() {
     );
     publisher.publish(&mut frame(1, 4), 0).await.unwrap();
     assert_eq!(recv(&subscriber).await.message.step, 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_shared_memory_on_frames_arrive_in_it_every_one_and_in_order() {
+    crt_bus::logging::init();
+    let bus = BusArgs {
+        shm: Some(crt_bus::config::Switch::On),
+        ..BusArgs::loopback(free_port())
+    };
+    let subscriber_session = bus.open().await.unwrap();
+    let publisher_session = bus.open().await.unwrap();
+    let subscriber =
+        LatestSubscriber::<Frame>::declare(&subscriber_session, "test/shm", Limits::default())
+            .await
+            .unwrap();
+    let pool = bus.frame_pool().unwrap().expect("shared memory is on");
+    let publisher = HopPublisher::declare(&publisher_session, "test/shm", "test-source")
+        .await
+        .unwrap()
+        .with_shm(Some(pool.clone()));
+    assert!(publisher.wait_for_subscriber(TIMEOUT).await.unwrap());
+    // A frame that gets through first: the link's SHM probe may still be under way.
+    let first = publish_until_received(&publisher, &subscriber, 0, "a first frame").await;
+    let in_shm_before = subscriber.stats().arrived_in_shm();
+    for step in first + 1..first + 21 {
+        let mut sent = frame(step, 120);
+        publisher.publish(&mut sent, 0).await.unwrap();
+        let received = recv(&subscriber).await.message;
+        assert_eq!(received.step, step);
+        assert_eq!(received.images, sent.images);
+    }
+    assert_eq!(subscriber.stats().arrived_in_shm() - in_shm_before, 20);
+    assert_eq!(pool.stats().fallbacks(), 0);
+    assert!(pool.stats().written() >= 21);
+}
+
+#[test]
+fn shared_memory_off_means_no_pool() {
+    let bus = BusArgs {
+        shm: Some(crt_bus::config::Switch::Off),
+        ..BusArgs::loopback(free_port())
+    };
+    assert!(!bus.shm_enabled().unwrap());
+    assert!(bus.frame_pool().unwrap().is_none());
+    assert!(
+        BusArgs::loopback(free_port()).shm_enabled().unwrap(),
+        "on in the loopback default"
+    );
 }

@@ -14,13 +14,18 @@ pub fn corrupt_frame(engine: &mut Engine, frame: &mut Frame) -> Result<(), Engin
         step: frame.step,
     };
     for image in &mut frame.images {
+        // Received pixels may be a view into the sender's shared memory, which is read-only:
+        // the corrupted image is written into this node's own buffer (a received frame's one
+        // copy here), then published from it.
+        let mut pixels = Vec::from(std::mem::take(&mut image.data));
         engine.apply(
             &image.camera,
             id,
             image.width as usize,
             image.height as usize,
-            &mut image.data,
+            &mut pixels,
         )?;
+        image.data = pixels.into();
     }
     frame.corruption = Some(CorruptionRecord {
         spec: engine.spec().to_string(),

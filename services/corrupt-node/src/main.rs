@@ -10,7 +10,9 @@ async fn main() -> Result<()> {
     let cli = Cli::parse();
     let settings = cli.settings()?;
     let session = cli.bus.open().await?;
-    let node = Node::declare(&session, settings).await?;
+    let node = Node::declare(&session, settings)
+        .await?
+        .with_shm(cli.bus.frame_pool()?);
     node.run(crt_bus::shutdown::signal()).await?;
     session
         .close()

@@ -19,7 +19,7 @@ use std::sync::Arc;
 use anyhow::Result;
 use crt_bus::health::{counters, Component, HealthQueryable, NodeHealth};
 use crt_bus::wire::{now_unix_ns, Frame};
-use crt_bus::{keys, HopPublisher, LatestSubscriber, Limits, Received, SubscriberStats};
+use crt_bus::{keys, HopPublisher, LatestSubscriber, Limits, Received, ShmPool, SubscriberStats};
 use crt_corruption::Engine;
 use prost::Message;
 use zenoh::handlers::FifoChannelHandler;
@@ -69,6 +69,12 @@ impl Node {
             engine: Engine::new(settings.spec, settings.seed),
             stats: Arc::default(),
         })
+    }
+
+    /// Publishes corrupted frames through `pool` (shared memory with this host's receivers).
+    pub fn with_shm(mut self, pool: Option<Arc<ShmPool>>) -> Self {
+        self.publisher = self.publisher.with_shm(pool);
+        self
     }
 
     /// The raw subscriber's counters (accepted, dropped, rejected by kind).
@@ -179,6 +185,7 @@ impl Node {
             ]
             .into_iter()
             .map(|(name, value)| (name.to_owned(), value.to_string()))
+            .chain(self.publisher.shm_settings())
             .collect(),
             ..NodeHealth::default()
         }

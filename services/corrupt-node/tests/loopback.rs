@@ -36,7 +36,7 @@ fn frame(step: u64) -> Frame {
             width: W,
             height: H,
             encoding: Encoding::Rgb8 as i32,
-            data: clean_pixels(),
+            data: clean_pixels().into(),
         }],
         state: vec![0.1, 0.2],
         instruction: "pick up the block".into(),
@@ -295,7 +295,7 @@ async fn bad_frames_are_counted_rejections_and_the_node_serves_the_next_one() {
         let mut bad = frame(99);
         bad.images[0].width = width;
         bad.images[0].height = height;
-        bad.images[0].data = vec![7; len];
+        bad.images[0].data = vec![7; len].into();
         bad.encode_to_vec()
     };
     let hostile = [
@@ -343,7 +343,8 @@ async fn health_counts_frames_and_refusals_and_names_the_spec_in_force() {
             .await;
     }
     let mut short = frame(99);
-    short.images[0].data.pop();
+    let len = short.images[0].data.len();
+    short.images[0].data.truncate(len - 1);
     harness
         .source
         .publish_raw(short.encode_to_vec())

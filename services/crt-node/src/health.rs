@@ -6,7 +6,7 @@
 //! frames with a failed image); components `model` and, with `--gate detect`, `detector` (id,
 //! SHA-256, path as given); latency `inference` (the restorer alone) and `hop` (receipt to
 //! send); settings `gate`, `threshold` (detect only), `provider`, `threads`, `images_failed`,
-//! `images_passed_through`. Name, program, pid and start time are stamped by
+//! `images_passed_through`, `shm` (and with a pool `shm_written`, `shm_fallbacks`). Name, program, pid and start time are stamped by
 //! [`crt_bus::health`].
 
 use std::collections::BTreeMap;
@@ -15,6 +15,7 @@ use std::sync::{Arc, Mutex};
 
 use crt_bus::health::{counters, Component, LatencySummary, NodeHealth};
 use crt_bus::subscriber::SubscriberStats;
+use crt_bus::ShmPool;
 use hdrhistogram::Histogram;
 
 use crate::restorer::Gate;
@@ -38,6 +39,7 @@ pub struct Setup {
 pub struct Health {
     setup: Setup,
     input: Arc<SubscriberStats>,
+    shm: Option<Arc<ShmPool>>,
     frames_out: AtomicU64,
     frames_failed: AtomicU64,
     images_failed: AtomicU64,
@@ -53,6 +55,7 @@ impl Health {
         Self {
             setup,
             input,
+            shm: None,
             frames_out: AtomicU64::new(0),
             frames_failed: AtomicU64::new(0),
             images_failed: AtomicU64::new(0),
@@ -60,6 +63,12 @@ impl Health {
             inference_us: histogram(),
             hop_us: histogram(),
         }
+    }
+
+    /// Reports the output's shared-memory pool (`shm`, `shm_written`, `shm_fallbacks`).
+    pub fn with_shm(mut self, pool: Option<Arc<ShmPool>>) -> Self {
+        self.shm = pool;
+        self
     }
 
     /// Records one published frame: its inference time, its whole time in this node, how many
@@ -102,6 +111,7 @@ impl Health {
         if let Gate::Detect { threshold } = setup.gate {
             settings.insert("threshold".to_owned(), threshold.to_string());
         }
+        settings.extend(crt_bus::shm::health_settings(self.shm.as_deref()));
         NodeHealth {
             inputs: vec![setup.input_key.clone()],
             outputs: vec![setup.output_key.clone()],

@@ -52,8 +52,11 @@ pub async fn run(args: Args) -> Result<()> {
     let session = args.bus.open().await?;
     let subscriber =
         LatestSubscriber::<Frame>::declare(&session, &args.input, Limits::default()).await?;
-    let publisher = HopPublisher::declare(&session, &args.output, &args.name).await?;
-    let health = Arc::new(Health::new(setup, subscriber.stats()));
+    let pool = args.bus.frame_pool()?;
+    let publisher = HopPublisher::declare(&session, &args.output, &args.name)
+        .await?
+        .with_shm(pool.clone());
+    let health = Arc::new(Health::new(setup, subscriber.stats()).with_shm(pool));
     // Served from a task of its own, not from the loop below: an inference can hold the loop
     // for a long time, and a health query must be answered meanwhile (that is when it matters).
     let reporter = health.clone();

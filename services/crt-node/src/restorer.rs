@@ -230,14 +230,18 @@ impl Restorer {
             let output = &batch.output[slot * plane..(slot + 1) * plane];
             let image = &mut images[index];
             let (ih, iw) = (image.height as usize, image.width as usize);
+            // A new buffer for the restored pixels: the received ones may be a read-only view
+            // into the sender's shared memory.
+            let mut pixels = vec![0u8; 3 * ih * iw];
             if (ih, iw) == (h, w) {
-                chw_to_rgb8(output, &mut image.data);
+                chw_to_rgb8(output, &mut pixels);
             } else {
                 batch.restored.resize(plane, 0);
                 chw_to_rgb8(output, &mut batch.restored);
                 resize_rgb8(&batch.restored, w, h, &mut batch.resized, iw, ih);
-                image.data.copy_from_slice(&batch.resized);
+                pixels.copy_from_slice(&batch.resized);
             }
+            image.data = pixels.into();
         }
         Ok(())
     }

@@ -89,7 +89,7 @@ fn image(camera: &str, width: u32, height: u32, pixel: impl Fn(u32, u32, u32) ->
         width,
         height,
         encoding: Encoding::Rgb8 as i32,
-        data,
+        data: data.into(),
     }
 }
 
@@ -283,7 +283,7 @@ async fn hostile_frames_are_counted_and_the_node_stays_up() {
     let mut lying = gradient("corner2", 4, 4);
     lying.width = 100_000;
     let mut short = gradient("corner2", 4, 4);
-    short.data.pop();
+    short.data.truncate(short.data.len() - 1);
     use prost::Message;
     for (sent, payload) in [
         b"\xff\xfe garbage".to_vec(),

@@ -1,5 +1,7 @@
 //! Shared pieces of the bus tools.
 
+pub mod percentiles;
+
 use crt_bus::health::NodeHealth;
 use crt_bus::wire::Frame;
 use sha2::{Digest, Sha256};

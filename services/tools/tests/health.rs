@@ -81,7 +81,7 @@ fn short_frame() -> Vec<u8> {
             width: 4,
             height: 4,
             encoding: Encoding::Rgb8 as i32,
-            data: vec![0; 4 * 4 * 3 - 1],
+            data: vec![0; 4 * 4 * 3 - 1].into(),
         }],
         ..Frame::default()
     }

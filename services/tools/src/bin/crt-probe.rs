@@ -89,7 +89,7 @@ fn synthetic_frame(args: &Args, step: u64) -> Frame {
                 width: args.width,
                 height: args.height,
                 encoding: Encoding::Rgb8 as i32,
-                data,
+                data: data.into(),
             }
         })
         .collect();

@@ -7,6 +7,7 @@ import time
 import zenoh
 
 from crt_bridge.bus.clock import now_unix_ns
+from crt_bridge.bus.shm import ShmPool
 from crt_bridge.bus.wire import Action, Frame
 
 
@@ -20,11 +21,13 @@ def action_for(frame: Frame, values) -> Action:
 
 
 class HopPublisher:
-    """Publishes one key as one named node, stamping the node's hop on every message."""
+    """Publishes one key as one named node, stamping the node's hop on every message. With a
+    :class:`ShmPool`, messages are copied into shared memory for this host's receivers."""
 
-    def __init__(self, session: zenoh.Session, key: str, node: str):
+    def __init__(self, session: zenoh.Session, key: str, node: str, shm: ShmPool | None = None):
         self.key = key
         self.node = node
+        self.shm = shm
         # BLOCK: a frame dropped silently inside the transport would break lockstep evaluation;
         # the subscribers' latest-only slots already bound what a slow consumer holds.
         self._publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
@@ -32,7 +35,8 @@ class HopPublisher:
     def publish(self, message: Frame | Action, recv_unix_ns: int) -> None:
         """Appends ``Hop(node, recv_unix_ns, send=now)`` to ``message`` and publishes it."""
         message.hops.add(node=self.node, recv_unix_ns=recv_unix_ns, send_unix_ns=now_unix_ns())
-        self._publisher.put(message.SerializeToString())
+        serialized = message.SerializeToString()
+        self._publisher.put(serialized if self.shm is None else self.shm.payload(serialized))
 
     def publish_raw(self, payload: bytes) -> None:
         """Publishes bytes as they are: for tests and tools that speak raw payloads."""

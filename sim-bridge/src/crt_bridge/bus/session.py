@@ -29,6 +29,10 @@ RENDEZVOUS = "rendezvous"
 JOINER = "joiner"
 
 
+# Where a Zenoh config turns shared memory on or off (crt_bus::config::SHM_ENABLED).
+SHM_ENABLED = "transport/shared_memory/enabled"
+
+
 def loopback_config(port: int = DEFAULT_PORT, role: str = JOINER) -> zenoh.Config:
     """The embedded loopback peer (``deploy/zenoh/loopback-{rendezvous,joiner}.json5``).
 
@@ -54,8 +58,12 @@ def loopback_config(port: int = DEFAULT_PORT, role: str = JOINER) -> zenoh.Confi
                     "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5},
                 },
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-                # The transport's frame-size cap, equal to the decode limit (see MAX_MESSAGE_SIZE).
-                "transport": {"link": {"rx": {"max_message_size": MAX_MESSAGE_SIZE}}},
+                # The transport's frame-size cap, equal to the decode limit (see MAX_MESSAGE_SIZE);
+                # shared memory with the other nodes of this host (off: shm="off").
+                "transport": {
+                    "link": {"rx": {"max_message_size": MAX_MESSAGE_SIZE}},
+                    "shared_memory": {"enabled": True},
+                },
             }
         )
     )
@@ -67,11 +75,14 @@ def session_config(
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
     role: str = JOINER,
+    shm: str | None = None,
 ) -> zenoh.Config:
     """The same precedence as the Rust ``BusArgs``: a config file replaces the loopback default;
-    explicit endpoints replace the config's. Unset arguments fall back to the ``CRT_ZENOH_*``
-    environment variables the Rust nodes read. ``role`` picks the loopback form."""
+    explicit endpoints replace the config's; ``shm`` ("on"/"off") overrides the config's shared
+    memory. Unset arguments fall back to the ``CRT_ZENOH_*`` environment variables the Rust nodes
+    read. ``role`` picks the loopback form."""
     zenoh_config, port, listen, connect = _with_environment(zenoh_config, port, listen, connect)
+    shm = _shm_switch(shm)
     if zenoh_config:
         try:
             config = zenoh.Config.from_file(zenoh_config)
@@ -83,7 +94,17 @@ def session_config(
         config.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(connect))
+    if shm is not None:
+        config.insert_json5(SHM_ENABLED, json.dumps(shm == "on"))
     return config
+
+
+def shm_enabled(config: zenoh.Config) -> bool:
+    """Whether a session opened with ``config`` offers shared memory to its peers."""
+    try:
+        return json.loads(config.get_json(SHM_ENABLED)) is True
+    except zenoh.ZError:  # a wheel built without shared memory has no such key
+        return False
 
 
 def open_session(
@@ -91,18 +112,42 @@ def open_session(
     port: int | None = None,
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
+    shm: str | None = None,
 ) -> zenoh.Session:
     """Opens a session; arguments as :func:`session_config`. On the loopback default, takes the
     rendezvous port when it is free and joins otherwise (also when another node wins a race)."""
     zenoh_config, port, listen, connect = _with_environment(zenoh_config, port, listen, connect)
     if zenoh_config or listen or connect:
-        return zenoh.open(session_config(zenoh_config, port, listen, connect))
+        return zenoh.open(session_config(zenoh_config, port, listen, connect, shm=shm))
     if _port_is_free(port):
         try:
-            return zenoh.open(loopback_config(port, RENDEZVOUS))
+            return zenoh.open(session_config(port=port, role=RENDEZVOUS, shm=shm))
         except zenoh.ZError as err:
             log.debug("rendezvous %d taken meanwhile, joining: %s", port, err)
-    return zenoh.open(loopback_config(port, JOINER))
+    return zenoh.open(session_config(port=port, role=JOINER, shm=shm))
+
+
+def frame_pool(zenoh_config: str | None = None, shm: str | None = None, pool_mb: int | None = None):
+    """The shared-memory pool a node that publishes frames copies them into, when the session
+    these options describe has shared memory on (``None`` when off). Logged, as in Rust."""
+    from crt_bridge.bus.shm import DEFAULT_POOL_BYTES, ShmPool
+
+    if not shm_enabled(session_config(zenoh_config, shm=shm)):
+        log.info("shared memory off: frames go over the network path")
+        return None
+    pool_mb = pool_mb or (int(os.environ["CRT_ZENOH_SHM_POOL_MB"]) if os.environ.get("CRT_ZENOH_SHM_POOL_MB") else None)
+    pool_bytes = pool_mb << 20 if pool_mb else DEFAULT_POOL_BYTES
+    try:
+        pool = ShmPool(pool_bytes)
+    except (ImportError, zenoh.ZError) as err:  # a wheel without SHM, or a /dev/shm too small
+        log.warning("no %d MiB shared-memory pool (%s); frames go over the network path", pool_bytes >> 20, err)
+        return None
+    log.info("shared memory on: frames copied into a %d MiB pool for receivers on this host", pool.pool_bytes >> 20)
+    return pool
+
+
+def frame_pool_from_args(args):
+    return frame_pool(args.zenoh_config, args.shm, args.shm_pool_mb)
 
 
 def _with_environment(zenoh_config, port, listen, connect):
@@ -112,6 +157,13 @@ def _with_environment(zenoh_config, port, listen, connect):
     listen = list(listen) or _env_list("CRT_ZENOH_LISTEN")
     connect = list(connect) or _env_list("CRT_ZENOH_CONNECT")
     return zenoh_config, port, listen, connect
+
+
+def _shm_switch(shm: str | None) -> str | None:
+    shm = shm or os.environ.get("CRT_ZENOH_SHM") or None
+    if shm not in (None, "on", "off"):
+        raise ValueError(f"shared memory must be 'on' or 'off', got {shm!r}")
+    return shm
 
 
 def _port_is_free(port: int) -> bool:
@@ -129,10 +181,14 @@ def add_bus_arguments(parser) -> None:
     parser.add_argument("--zenoh-port", type=int, help=f"loopback rendezvous port (default {DEFAULT_PORT})")
     parser.add_argument("--listen", action="append", default=[], help="endpoint to listen on (repeatable)")
     parser.add_argument("--connect", action="append", default=[], help="endpoint to connect to (repeatable)")
+    parser.add_argument("--shm", choices=("on", "off"),
+                        help="shared memory with this host's nodes (default: the config's; on in the loopback default)")
+    parser.add_argument("--shm-pool-mb", type=int, help="a frame publisher's shared-memory pool in MiB (default 32)")
 
 
 def open_session_from_args(args) -> zenoh.Session:
-    return open_session(zenoh_config=args.zenoh_config, port=args.zenoh_port, listen=args.listen, connect=args.connect)
+    return open_session(zenoh_config=args.zenoh_config, port=args.zenoh_port, listen=args.listen, connect=args.connect,
+                        shm=args.shm)
 
 
 def _env_list(name: str) -> list[str]:

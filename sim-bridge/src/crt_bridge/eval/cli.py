@@ -35,6 +35,7 @@ import sys
 from pathlib import Path
 
 from crt_bridge.bus import DEFAULT_PORT, HopPublisher, LatestSubscriber, keys, now_unix_ns, open_session
+from crt_bridge.bus.session import frame_pool
 from crt_bridge.bus.hops import HopLatencies
 from crt_bridge.bus.hops import markdown as latency_markdown
 from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
@@ -228,7 +229,7 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
     try:
         graph.ensure()
         results["nodes"] = graph.identities()
-        frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge")
+        frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge", shm=frame_pool())
         actions = RecordingActions(LatestSubscriber.actions(session, keys.ACTION))
         if not frames.wait_for_subscriber(30):
             raise EvalError("nobody subscribes robot/cam/raw (corrupt-node?)")

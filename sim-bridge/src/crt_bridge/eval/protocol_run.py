@@ -24,6 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, open_session
+from crt_bridge.bus.session import frame_pool
 from crt_bridge.bus.health import directory_sha256, file_sha256
 from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
 from crt_bridge.eval.protocol import REPO, PlannedEpisode, Protocol
@@ -125,7 +126,7 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
     nodes: dict[str, dict] = {}
     try:
         graph.ensure()
-        frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge")
+        frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge", shm=frame_pool())
         actions = RecordingActions(LatestSubscriber.actions(session, keys.ACTION))
         restorer = RestorerTally(session)
         if not frames.wait_for_subscriber(30):

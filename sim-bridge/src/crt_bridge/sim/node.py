@@ -18,6 +18,7 @@ import logging
 import sys
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, keys, open_session_from_args
+from crt_bridge.bus.session import frame_pool_from_args
 from crt_bridge.logs import setup_logging
 from crt_bridge.sim import BENCHMARKS, RENDER_QUALITIES, default_size, make_simulator, resolve_tasks
 from crt_bridge.sim.bridge import NODE, Bridge, BridgeConfig
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     episode = 0
     successes = 0
     try:
-        frames = HopPublisher(session, args.frames_key, NODE)
+        frames = HopPublisher(session, args.frames_key, NODE, shm=frame_pool_from_args(args))
         actions = LatestSubscriber.actions(session, args.action_key)
         if not frames.wait_for_subscriber(args.wait_subscriber_s):
             print(f"crt-sim: no subscriber on {args.frames_key} within {args.wait_subscriber_s} s", file=sys.stderr)

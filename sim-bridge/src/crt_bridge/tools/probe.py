@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, add_bus_arguments, keys, now_unix_ns, open_session_from_args
+from crt_bridge.bus.session import frame_pool_from_args
 from crt_bridge.bus.wire import ENCODING_RGB8, Frame
 
 
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _publish(session, args) -> int:
-    publisher = HopPublisher(session, args.key, "crt-probe-py")
+    publisher = HopPublisher(session, args.key, "crt-probe-py", shm=frame_pool_from_args(args))
     if not publisher.wait_for_subscriber(args.wait_subscriber_s):
         print(f"crt-probe-py: no subscriber on {args.key} within {args.wait_subscriber_s} s", file=sys.stderr)
         return 1
