@@ -18,9 +18,9 @@ import time
 from collections import deque
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, now_unix_ns, open_session
-from crt_bridge.bus.session import frame_pool
 from crt_bridge.bus.frames import frame_images
 from crt_bridge.bus.health import HealthServer, component, counters, latency_summary
+from crt_bridge.bus.session import frame_pool
 from crt_bridge.bus.wire import NodeHealth, RestorationStatus
 from crt_bridge.restore.restorer import Generator, Restorer, read_model
 

@@ -35,9 +35,9 @@ import sys
 from pathlib import Path
 
 from crt_bridge.bus import DEFAULT_PORT, HopPublisher, LatestSubscriber, keys, now_unix_ns, open_session
-from crt_bridge.bus.session import frame_pool
 from crt_bridge.bus.hops import HopLatencies
 from crt_bridge.bus.hops import markdown as latency_markdown
+from crt_bridge.bus.session import frame_pool
 from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
 from crt_bridge.eval.outputs import merge, write_outputs
 from crt_bridge.eval.restorer import RestorerTally, totals

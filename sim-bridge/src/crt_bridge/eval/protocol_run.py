@@ -24,8 +24,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, open_session
-from crt_bridge.bus.session import frame_pool
 from crt_bridge.bus.health import directory_sha256, file_sha256
+from crt_bridge.bus.session import frame_pool
 from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
 from crt_bridge.eval.protocol import REPO, PlannedEpisode, Protocol
 from crt_bridge.eval.report import bar_plot, markdown, summarize
