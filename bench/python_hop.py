@@ -100,7 +100,8 @@ def rust_to_rust(side: int, cameras: int, runs: int, iters: int) -> dict:
 def report(args, python: dict, rust: dict) -> str:
     command = " ".join(["bench/python_hop.py", *sys.argv[1:]])
     lines = [
-        f"# Transport per hop, {args.side}² × {args.cameras} cameras: TCP and shared memory, Rust and Python publishers",
+        f"# Transport per hop, {args.side}² × {args.cameras} cameras: "
+        "TCP and shared memory, Rust and Python publishers",
         "",
         f"`.venv/bin/python {command}` ({time.strftime('%Y-%m-%d')}, release builds, this machine). "
         "Hop: from the publisher's hop stamp (before encoding) to the validated frame out of the Rust "
@@ -108,7 +109,8 @@ def report(args, python: dict, rust: dict) -> str:
         f"Rust -> Rust: `crt-transport-bench`, median of {args.runs} runs × {args.iters} hops; "
         f"Python -> Rust: `crt-hop-listen`, {args.frames - args.warmup} hops after {args.warmup} unmeasured.",
         "",
-        "| publisher -> subscriber | transport | hop p50 µs | hop p90 µs | hop p99 µs | memcpy p50 µs | hop / memcpy (p50) |",
+        "| publisher -> subscriber | transport | hop p50 µs | hop p90 µs | hop p99 µs | memcpy p50 µs "
+        "| hop / memcpy (p50) |",
         "|---|---|---:|---:|---:|---:|---:|",
         f"| Rust -> Rust | TCP | {rust['hop_p50_us']:.0f} | {rust['hop_p90_us']:.0f} | {rust['hop_p99_us']:.0f} | "
         f"{rust['memcpy_p50_us']:.0f} | {rust['hop_over_memcpy']:.1f} |",
