@@ -108,3 +108,18 @@ def test_pairing_refuses_what_is_not_a_clean_set(tmp_path, rust_bin):
 
     with pytest.raises(FileNotFoundError, match="not a clean set"):
         build_pairs(tmp_path, tmp_path / "out", spec="water-drops", seed=0, binary=rust_bin("crt-corrupt"))
+
+
+def test_a_held_out_test_set_comes_from_the_test_seeds_and_says_so(tmp_path):
+    from crt_bridge.data.clean_set import META
+    from crt_bridge.data.cli import main as crt_dataset
+
+    # A training seed cannot make a test set, and a test seed cannot make a training set.
+    assert crt_dataset(["metaworld", str(tmp_path / "a"), "--task", "reach-v3", "--seed", "11",
+                        "--purpose", "test", "--width", "32"]) == 2
+    assert crt_dataset(["metaworld", str(tmp_path / "b"), "--task", "reach-v3", "--seed", "1000",
+                        "--width", "32"]) == 2
+    out = tmp_path / "test-set"
+    assert crt_dataset(["metaworld", str(out), "--task", "reach-v3", "--seed", "1000", "--purpose", "test",
+                        "--width", "32", "--every", "20"]) == 0
+    assert json.loads((out / META).read_text())["purpose"] == "test"

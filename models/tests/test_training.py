@@ -252,3 +252,20 @@ def test_identity_pairs_count_each_clean_frame_once(tmp_path, clean_link):
            "--crop", "32", "--epochs", "1", "--mask-gate", "--identity-pairs"])
     config = json.loads((run / "config.json").read_text())
     assert config["train_pairs"] == 4 * 2 + 4  # 4 training episodes x 2 sets, + their 4 clean frames
+
+
+def test_crt_train_refuses_a_held_out_test_set(tiny_pairs, tmp_path):
+    """A paired set whose clean set says purpose "test" (crt-dataset --purpose test) never trains."""
+    import shutil
+
+    from crt_models.config import TrainError
+
+    held_out = tmp_path / "held-out"
+    shutil.copytree(tiny_pairs[0], held_out)
+    meta_path = held_out / "clean" / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    meta_path.unlink(missing_ok=True)  # a hard link into the clean set: replace it, do not edit through it
+    meta_path.write_text(json.dumps({**meta, "purpose": "test"}))
+    with pytest.raises(TrainError, match="held-out test set"):
+        train(["--preset", "tiny", *data_args([tiny_pairs[1], held_out]), "--out", str(tmp_path / "run"),
+               "--amp", "none", "--quiet", "--epochs", "1"])

@@ -15,7 +15,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from .generator import CRTGenerator, GeneratorConfig
+from .generator import build_generator, config_from_dict
 
 
 def weights_sha256(state: dict[str, torch.Tensor]) -> str:
@@ -56,7 +56,7 @@ def _unflatten_optimizer(prefix: str, tensors: dict[str, torch.Tensor], scalars:
     return {"state": state, "param_groups": scalars["param_groups"]}
 
 
-def save_checkpoint(path: str | Path, generator: CRTGenerator, *, preset: str, discriminator=None,
+def save_checkpoint(path: str | Path, generator: torch.nn.Module, *, preset: str, discriminator=None,
                     opt_g=None, opt_d=None, state: dict | None = None, extra: dict | None = None) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -85,12 +85,12 @@ def read_metadata(path: str | Path) -> dict[str, str]:
         return dict(f.metadata() or {})
 
 
-def load_generator(path: str | Path) -> tuple[CRTGenerator, dict]:
-    """The generator of a checkpoint (training or weights-only) and its metadata."""
+def load_generator(path: str | Path) -> tuple[torch.nn.Module, dict]:
+    """The generator of a checkpoint (training or weights-only; either family) and its metadata."""
     meta = read_metadata(path)
-    cfg = GeneratorConfig(**json.loads(meta["config"]))
+    cfg = config_from_dict(json.loads(meta["config"]))
     tensors = load_file(str(path))
-    model = CRTGenerator(cfg)
+    model = build_generator(cfg)
     model.load_state_dict({k[len("generator."):]: v for k, v in tensors.items() if k.startswith("generator.")})
     return model.eval(), meta
 
@@ -109,7 +109,7 @@ def load_training_state(path: str | Path, generator, discriminator, opt_g, opt_d
     return json.loads(meta.get("state", "{}"))
 
 
-def init_generator_from(path: str | Path, generator: CRTGenerator, discriminator=None) -> dict:
+def init_generator_from(path: str | Path, generator: torch.nn.Module, discriminator=None) -> dict:
     """Warm-starts `generator` (and `discriminator`) from another run's weights; returns its metadata.
 
     The architectures must match, except that a generator with `mask_gate` may start from one
@@ -117,7 +117,7 @@ def init_generator_from(path: str | Path, generator: CRTGenerator, discriminator
     zero initialisation. Optimizer state and epoch counters are not carried over (a new run).
     """
     meta = read_metadata(path)
-    source = GeneratorConfig(**json.loads(meta["config"]))
+    source = config_from_dict(json.loads(meta["config"]))
     if {**source.to_dict(), "mask_gate": False} != {**generator.cfg.to_dict(), "mask_gate": False}:
         raise ValueError(f"{path}: generator config {source} does not match {generator.cfg}")
     tensors = load_file(str(path))

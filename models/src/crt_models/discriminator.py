@@ -32,6 +32,9 @@ class DiscriminatorConfig:
 PRESETS: dict[str, DiscriminatorConfig] = {
     "tiny": DiscriminatorConfig(patch=8, dim=32, depth=1, heads=2),
     "cpu-small": DiscriminatorConfig(patch=16, dim=128, depth=3, heads=4),
+    # The convolutional generators are judged by the same critics as the ViTs they are compared with.
+    "conv-tiny": DiscriminatorConfig(patch=8, dim=32, depth=1, heads=2),
+    "conv-small": DiscriminatorConfig(patch=16, dim=128, depth=3, heads=4),
     "libero": DiscriminatorConfig(patch=24, dim=384, depth=6, heads=6),
     "metaworld": DiscriminatorConfig(patch=32, dim=384, depth=6, heads=6),
 }

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from .checkpoint import load_generator, weights_sha256
-from .generator import PRESETS, CRTGenerator, count_parameters, get_config
+from .generator import PRESETS, build_generator, count_parameters, get_config
 
 INPUT_NAME = "image"
 OUTPUT_NAME = "restored"
@@ -47,13 +47,13 @@ def git_revision() -> str:
         return "unknown"
 
 
-def export_onnx(model: CRTGenerator, out: str | Path, *, size: int, dynamic_hw: bool, metadata: dict[str, str],
+def export_onnx(model: torch.nn.Module, out: str | Path, *, size: int, dynamic_hw: bool, metadata: dict[str, str],
                 opset: int = OPSET) -> None:
     """Writes the ONNX file with the stable interface and metadata (one self-contained file)."""
     import onnx
 
     model = model.eval().float()
-    p = model.window or model.patch
+    p = model.window or model.multiple
     example = torch.rand(2, 3, size, size, generator=torch.Generator().manual_seed(0))
     batch = torch.export.Dim("batch", min=1, max=1024)
     shapes: dict = {0: batch}
@@ -104,7 +104,7 @@ def load_frames(folder: str | Path, size: int | None, patch: int, limit: int = 4
     return torch.stack([t for t in out if t.shape == shape])
 
 
-def parity(model: CRTGenerator, onnx_path: str | Path, images: torch.Tensor) -> float:
+def parity(model: torch.nn.Module, onnx_path: str | Path, images: torch.Tensor) -> float:
     """Max abs difference between onnxruntime (CPU) and PyTorch on `images`."""
     import onnxruntime as ort
 
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         corruptions = extra.get("corruptions", [])
         trained = extra.get("trained", "")
     else:
-        model = CRTGenerator(get_config(args.preset))
+        model = build_generator(get_config(args.preset))
         if model.cfg.residual:
             # The residual head starts at zero (an identity model); a fixture must not be one.
             torch.nn.init.trunc_normal_(model.head.weight, std=0.02)
@@ -173,11 +173,15 @@ def main(argv: list[str] | None = None) -> int:
         training_data = args.training_data
     cfg = model.cfg
     if args.window:
+        if not hasattr(cfg, "patch"):
+            print("crt-export: --window is for the ViT generators (a conv restorer is linear in the pixels already)",
+                  file=sys.stderr)
+            return 2
         if args.window % cfg.patch:
             print(f"crt-export: --window {args.window} is not a multiple of the patch {cfg.patch}", file=sys.stderr)
             return 2
         model.window = args.window
-    multiple = args.window or cfg.patch
+    multiple = args.window or cfg.multiple
     size = args.size or cfg.image_size
     if size % multiple:
         print(f"crt-export: --size {size} is not a multiple of {multiple}", file=sys.stderr)

@@ -16,6 +16,8 @@ time and nothing else depends on the sequence length.
 Presets (timm-style named configs) live in `PRESETS`. The paper gives no layer counts; it says it
 scaled the 64x64 base model of Verma et al. up "with wider tokens, more blocks and more heads".
 `libero` and `metaworld` are our reading of that; `cpu-small` is what trains on 2 CPU cores.
+`conv-*` are the convolutional family (`conv_restorer.py`, ours); `build_generator` makes either
+from its config, `config_from_dict` reads either back from a checkpoint.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from dataclasses import asdict, dataclass, replace
 import torch
 from torch import nn
 
+from .conv_restorer import FAMILY as CONV_FAMILY
+from .conv_restorer import ConvConfig, ConvRestorer
 from .layers import Block, ShiftedPatchTokenization, rope_2d, unpatchify
 
 
@@ -50,11 +54,16 @@ class GeneratorConfig:
     # keeps small errors. Needs `residual`.
     mask_gate: bool = False
 
+    @property
+    def multiple(self) -> int:
+        """H and W must be multiples of this: the patch."""
+        return self.patch
+
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-PRESETS: dict[str, GeneratorConfig] = {
+PRESETS: dict[str, GeneratorConfig | ConvConfig] = {
     # The test/fixture model: a few hundred KB.
     "tiny": GeneratorConfig(patch=8, dim=32, depth=2, heads=2, mlp_ratio=2.0, image_size=64),
     # Trains at tens of img/s on crops on 2 CPU cores; ~1.9 M parameters.
@@ -62,13 +71,30 @@ PRESETS: dict[str, GeneratorConfig] = {
     # Paper scale. 360 / 12 = 30 and 480 / 16 = 30: a 30 x 30 token grid at the native resolution.
     "libero": GeneratorConfig(patch=12, dim=768, depth=12, heads=12, mlp_ratio=4.0, image_size=360),
     "metaworld": GeneratorConfig(patch=16, dim=1024, depth=16, heads=16, mlp_ratio=4.0, image_size=480),
+    # The convolutional family: a test-sized one, and one for 120-128² frames on 2 CPU cores (0.73 M
+    # parameters; measured on 2 vCPUs, 1 thread: ~17 ms for two 120² frames in ONNX Runtime, like
+    # cpu-small's ~19 ms, and ~290 ms per training step of 8 x 96² crops against its ~175 ms).
+    "conv-tiny": ConvConfig(stem=2, width=8, enc_blocks=(1, 1), middle_blocks=1, dec_blocks=(1, 1), image_size=64),
+    "conv-small": ConvConfig(stem=4, width=64, enc_blocks=(2,), middle_blocks=4, dec_blocks=(2,)),
 }
 
 
-def get_config(preset: str, **overrides) -> GeneratorConfig:
+def get_config(preset: str, **overrides) -> GeneratorConfig | ConvConfig:
     if preset not in PRESETS:
         raise KeyError(f"unknown generator preset {preset!r}; valid: {', '.join(PRESETS)}")
     return replace(PRESETS[preset], **overrides)
+
+
+def config_from_dict(values: dict) -> GeneratorConfig | ConvConfig:
+    """A generator config as `to_dict` wrote it (a ViT where no family is named: older checkpoints)."""
+    if values.get("family") == CONV_FAMILY:
+        return ConvConfig(**values)
+    return GeneratorConfig(**values)
+
+
+def build_generator(cfg: GeneratorConfig | ConvConfig) -> nn.Module:
+    """The restorer a config describes: the paper's ViT or the convolutional one."""
+    return ConvRestorer(cfg) if isinstance(cfg, ConvConfig) else CRTGenerator(cfg)
 
 
 class CRTGenerator(nn.Module):
@@ -76,6 +102,7 @@ class CRTGenerator(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.patch = cfg.patch
+        self.multiple = cfg.patch
         self.spt = ShiftedPatchTokenization(cfg.patch, cfg.dim)
         self.blocks = nn.ModuleList(
             Block(cfg.dim, cfg.heads, cfg.mlp_ratio, lsa=cfg.lsa, rope=cfg.rope, dropout=cfg.dropout)

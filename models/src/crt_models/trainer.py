@@ -84,7 +84,7 @@ class TorchRestorer:
 
     def __init__(self, generator: nn.Module, device):
         self.generator, self.device = generator, device
-        self.multiple = generator.cfg.patch
+        self.multiple = generator.cfg.multiple
 
     def __call__(self, corrupted, clean):
         import numpy as np
@@ -125,8 +125,19 @@ class Data:
     val_set: PairedCrops | _CenterCrop
 
 
+def refuse_test_sets(roots: list[str]) -> None:
+    """A paired set whose clean set was recorded as a test set (``crt-dataset --purpose test``,
+    held-out scenes) is for crt-eval-restore only."""
+    for root in roots:
+        meta = Path(root) / "clean" / "meta.json"
+        if meta.is_file() and json.loads(meta.read_text()).get("purpose") == "test":
+            raise TrainError(f"{root} is a held-out test set (its clean set's meta.json says purpose \"test\"): "
+                             "crt-eval-restore reads it, crt-train never does")
+
+
 def load_data(args: argparse.Namespace, tc: TrainConfig, gcfg, dcfg) -> Data:
     """Every paired set, split by episode (one rule: crt_models.data), labels across all."""
+    refuse_test_sets(args.data)
     train_pairs, val_pairs = read_split(args.data, 0.2, args.seed)
     labels = corruption_labels(train_pairs + val_pairs)
     if args.identity_pairs:
@@ -135,11 +146,12 @@ def load_data(args: argparse.Namespace, tc: TrainConfig, gcfg, dcfg) -> Data:
         train_pairs += [replace(p, corrupted=p.clean, corruption=IDENTITY) for _, p in sorted(unique.items())]
         labels = labels + [IDENTITY]
     for what, size in (("crop", tc.crop), ("val crop", tc.val_crop)):
-        if size and (size % gcfg.patch or (what == "crop" and size % dcfg.patch)):
-            raise TrainError(f"{what} {size} must be a multiple of the patches {gcfg.patch}, {dcfg.patch}")
-    train_set = PairedCrops(train_pairs, labels, tc.crop, multiple=max(gcfg.patch, dcfg.patch), seed=args.seed,
+        if size and (size % gcfg.multiple or (what == "crop" and size % dcfg.patch)):
+            raise TrainError(f"{what} {size} must be a multiple of {gcfg.multiple} (the generator) "
+                             f"and {dcfg.patch} (the discriminator's patch)")
+    train_set = PairedCrops(train_pairs, labels, tc.crop, multiple=max(gcfg.multiple, dcfg.patch), seed=args.seed,
                             cache=args.cache)
-    val_set = PairedCrops(val_pairs, labels, None, multiple=gcfg.patch, seed=args.seed, cache=args.cache)
+    val_set = PairedCrops(val_pairs, labels, None, multiple=gcfg.multiple, seed=args.seed, cache=args.cache)
     val_view = _CenterCrop(val_set, tc.val_crop) if tc.val_crop else val_set
     return Data(train_pairs, val_pairs, labels, train_set, val_view)
 
@@ -153,7 +165,7 @@ class Trainer:
         self.rank, self.world, self.main_proc = rank, world, rank == 0
         self.data, self.extra = data, extra
         self.out = Path(args.out)
-        self.generator = gen_mod.CRTGenerator(gcfg).to(device)
+        self.generator = gen_mod.build_generator(gcfg).to(device)
         self.discriminator = disc_mod.CRTDiscriminator(dcfg).to(device)
         self.opt_g = torch.optim.AdamW(self.generator.parameters(), lr=tc.lr, betas=tc.betas,
                                        weight_decay=tc.weight_decay)

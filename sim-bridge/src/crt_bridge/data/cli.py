@@ -2,6 +2,7 @@
 
     crt-dataset metaworld OUT --task reach-v3 --task drawer-close-v3 --episodes 2 --width 128
     crt-dataset metaworld OUT --benchmark mt50 --episodes 1            # every MT50 task, paper's 480²
+    crt-dataset metaworld OUT --task reach-v3 --seed 1000 --purpose test  # held out: crt-train refuses it
     crt-dataset libero OUT --task 0 --episodes 2 --steps 120            # LIBERO-10, 360², both cameras
     crt-dataset pair OUT OUT-lines50 --corruption horizontal-lines:0.5 --seed 7
     crt-dataset gate-sets models/gate/metaworld.toml OUT                 # the detector's data (split file)
@@ -53,6 +54,9 @@ def _parser() -> argparse.ArgumentParser:
     mw.add_argument("--render-style", default="fast", choices=sorted(STYLES),
                     help="render quality and light/camera jitter (crt_bridge.sim.render_styles)")
     mw.add_argument("--keep-failed", action="store_true", help="keep episodes the expert failed too")
+    mw.add_argument("--purpose", choices=("train", "test"), default="train",
+                    help="test: a held-out set from the test seeds (1000-1999), for crt-eval-restore; crt-train "
+                         "refuses it")
     lib = sub.add_parser("libero", help="clean frames of LIBERO-10 scenes under a scripted workspace sweep")
     lib.add_argument("out", type=Path)
     lib.add_argument("--task", action="append", type=int, default=[], help="LIBERO-10 task index (default: all 10)")
@@ -113,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
 
             writer = record_metaworld(args.out, resolve_tasks(args.task, args.benchmark), **common,
                                       max_steps=args.max_steps, max_attempts=args.max_attempts,
-                                      render_style=args.render_style, keep_failed=args.keep_failed)
+                                      render_style=args.render_style, keep_failed=args.keep_failed,
+                                      purpose=args.purpose)
         else:
             writer = record_libero(args.out, args.task or list(range(10)), **common, steps=args.steps)
         print(json.dumps({"episodes": writer.kept, "images": writer.images, "out": str(args.out)}))

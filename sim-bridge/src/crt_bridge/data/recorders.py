@@ -17,7 +17,7 @@ import numpy as np
 
 from crt_bridge.data.clean_set import CleanSetWriter, Episode, set_meta
 from crt_bridge.sim import episode_rng
-from crt_bridge.sim.seeds import refuse_test_seed
+from crt_bridge.sim.seeds import TEST_SEEDS, refuse_test_seed
 
 log = logging.getLogger("crt-dataset")
 
@@ -41,6 +41,22 @@ def expert_episode(sim, expert, episode: int, max_steps: int, every: int = 1) ->
     return Episode(sim.task, sim.instruction, episode, images, success, info, states)
 
 
+PURPOSES = ("train", "test")
+
+
+def check_purpose(purpose: str, seed: int, who: str) -> dict:
+    """A clean set is for training (any seed but the test ones) or is a held-out test set (test
+    seeds only, marked so that crt-train refuses it); returns what its meta.json records."""
+    if purpose not in PURPOSES:
+        raise ValueError(f"{who}: purpose {purpose!r} is not one of {', '.join(PURPOSES)}")
+    if purpose == "train":
+        refuse_test_seed(seed, who)
+    elif seed not in TEST_SEEDS:
+        raise ValueError(f"{who}: a test set is drawn from the test seeds ({TEST_SEEDS.start}-{TEST_SEEDS.stop - 1}), "
+                         f"not {seed}")
+    return {"purpose": purpose}
+
+
 def record_metaworld(
     out: Path,
     tasks: list[str],
@@ -55,17 +71,19 @@ def record_metaworld(
     max_attempts: int = 5,
     render_style: str = "fast",
     keep_failed: bool = False,
+    purpose: str = "train",
 ) -> CleanSetWriter:
     """``keep_failed``: keep episodes the expert failed too (their frames are as clean; the
-    detector's data wants every scene, and some MT50 experts rarely succeed)."""
+    detector's data wants every scene, and some MT50 experts rarely succeed). ``purpose``: see
+    :func:`check_purpose`."""
     from crt_bridge.sim.expert import MetaWorldExpert
     from crt_bridge.sim.metaworld import MetaWorldSim
 
-    refuse_test_seed(seed, "crt-dataset metaworld")
+    marked = check_purpose(purpose, seed, "crt-dataset metaworld")
     expert = MetaWorldExpert()
     source = "metaworld.policies scripted expert, " + ("every episode" if keep_failed else "successful episodes only")
     meta = set_meta("metaworld", source, tasks, width, height, cameras or ["corner2"], seed, every)
-    writer = CleanSetWriter(out, meta | {"render_style": render_style})
+    writer = CleanSetWriter(out, meta | marked | {"render_style": render_style})
     episode_id = 0
     try:
         for task in tasks:
