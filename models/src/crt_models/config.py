@@ -20,6 +20,7 @@ class TrainConfig:
     lambda_ssim: float = 1.0
     lambda_adv: float = 0.05
     lambda_mask: float = 1.0  # the mask gate's BCE (only with a mask-gated generator)
+    lambda_policy: float = 0.0  # the policy loss (ours; crt_models.policy_loss), off by default
     warmup_steps: int = 0
     val_limit: int | None = None  # validation pairs per epoch (None: all)
     val_crop: int | None = None  # center crop for validation (None: whole frames)

@@ -57,11 +57,15 @@ class PolicyProbe:
         self.actor = Actor(load_policy(path, camera_map=camera_map))
         self._contexts: dict[Path, dict] = {}
 
-    def action(self, pair: Pair, image: np.ndarray) -> np.ndarray:
-        """The policy's action on ``image`` standing in for ``pair``'s frame (its state, its task)."""
+    def context(self, pair: Pair) -> tuple[list[float], str]:
+        """The state and instruction of ``pair``'s frame, from its paired set's clean index."""
         if pair.root not in self._contexts:
             self._contexts[pair.root] = frame_context(pair.root)
-        state, instruction = self._contexts[pair.root][(pair.task, pair.episode, pair.step, pair.camera)]
+        return self._contexts[pair.root][(pair.task, pair.episode, pair.step, pair.camera)]
+
+    def action(self, pair: Pair, image: np.ndarray) -> np.ndarray:
+        """The policy's action on ``image`` standing in for ``pair``'s frame (its state, its task)."""
+        state, instruction = self.context(pair)
         return self.actor.first_action(pair.task, instruction, {pair.camera: image}, state)
 
 

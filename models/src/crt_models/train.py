@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--policy", help="a LeRobot policy's path: its action fidelity on the validation frames is logged "
                     "every epoch (and selects with --select action-fidelity)")
     ap.add_argument("--fidelity-limit", type=int, default=30, help="validation frames per corruption for it")
+    ap.add_argument("--lambda-policy", type=float, default=None,
+                    help="weight of the policy loss: how far the restored frame moves --policy's action from its "
+                         "action on the clean frame (ours; whole frames only, --crop 0). Default 0: off")
     ap.add_argument("--amp", choices=["bf16", "none"], default="bf16",
                     help="bf16 autocast (GPU; also faster for ViTs on AMX CPUs) or fp32")
     ap.add_argument("--no-adversarial", action="store_true", help="ablation: L1 + SSIM only")
@@ -93,6 +96,8 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         over["val_crop"] = args.val_crop or None
     if args.lambda_mask is not None:
         over["lambda_mask"] = args.lambda_mask
+    if args.lambda_policy is not None:
+        over["lambda_policy"] = args.lambda_policy
     return replace(TRAIN_PRESETS[args.preset], **over)
 
 
@@ -102,6 +107,11 @@ def train(argv: list[str] | None = None) -> dict:
     if args.select == "action-fidelity" and not args.policy:
         raise TrainError("--select action-fidelity needs --policy (the policy whose actions it compares)")
     tc = train_config(args)
+    if tc.lambda_policy:
+        if not args.policy:
+            raise TrainError("--lambda-policy needs --policy (the frozen policy whose actions it compares)")
+        if tc.crop:
+            raise TrainError("--lambda-policy needs whole frames (--crop 0): a policy does not act on a crop")
     if args.threads:
         torch.set_num_threads(args.threads)
     rank, world, device = setup_distributed()

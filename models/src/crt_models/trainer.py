@@ -176,10 +176,15 @@ class Trainer:
         self.bce = nn.BCEWithLogitsLoss()
         self.history: list[dict] = []
         self.probe = None
+        self.policy_loss = None
         if args.policy:
             from .fidelity import PolicyProbe
 
             self.probe = PolicyProbe(args.policy)
+            if tc.lambda_policy:
+                from .policy_loss import PolicyLoss
+
+                self.policy_loss = PolicyLoss(self.probe)
 
     def restore(self) -> None:
         """--init-from (a new run seeded by other weights) or --resume (this run's last checkpoint)."""
@@ -216,9 +221,10 @@ class Trainer:
     def autocast(self):
         return torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp_dtype is not None)
 
-    def batch_step(self, items: list, b: int, n_batches: int) -> dict:
+    def batch_step(self, items: list, b: int, n_batches: int, pairs: list[Pair] | None = None) -> dict:
         """One micro-batch: discriminator then generator losses, an optimizer step every
-        `accumulation` micro-batches; returns the losses."""
+        `accumulation` micro-batches; returns the losses. ``pairs``: the items' pairs (the policy
+        loss reads their states and instructions)."""
         tc, adversarial = self.tc, not self.args.no_adversarial
         corrupted = torch.stack([it[0] for it in items]).to(self.device, non_blocking=True)
         clean = torch.stack([it[1] for it in items]).to(self.device, non_blocking=True)
@@ -245,6 +251,9 @@ class Trainer:
         if mask_logits is not None:
             l_mask = F.binary_cross_entropy_with_logits(mask_logits.float(), corruption_mask(corrupted, clean))
             loss_g = loss_g + tc.lambda_mask * l_mask
+        if self.policy_loss is not None:
+            l_policy = self.policy_loss(restored, clean, pairs)
+            loss_g = loss_g + tc.lambda_policy * l_policy
         if adversarial:
             for p in self.discriminator.parameters():
                 p.requires_grad_(False)
@@ -269,6 +278,8 @@ class Trainer:
             losses |= {"d": loss_d.item(), "adv": l_adv.item()}
         if mask_logits is not None:
             losses["mask"] = l_mask.item()
+        if self.policy_loss is not None:
+            losses["policy"] = l_policy.item()
         return losses
 
     def out_of_budget(self) -> bool:
@@ -293,8 +304,9 @@ class Trainer:
         running: dict[str, float] = {}
         stop = False
         for b in bar:
-            items = [train_set[i] for i in perm[b * tc.batch_size : (b + 1) * tc.batch_size]]
-            losses = self.batch_step(items, b, n_batches)
+            indices = perm[b * tc.batch_size : (b + 1) * tc.batch_size]
+            items = [train_set[i] for i in indices]
+            losses = self.batch_step(items, b, n_batches, [train_set.pairs[i] for i in indices])
             for k, v in losses.items():
                 running[k] = 0.9 * running.get(k, v) + 0.1 * v
             self.history.append(losses)

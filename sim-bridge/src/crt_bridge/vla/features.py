@@ -62,9 +62,14 @@ def proprio_state(task: str, state) -> np.ndarray:
     return state
 
 
+def mirrored_for_policy(task: str) -> bool:
+    """Whether the task's LeRobot policies see its bus frames mirrored in W (LIBERO)."""
+    return task.partition("/")[0] == "libero_10"
+
+
 def policy_view(task: str, pixels: np.ndarray) -> np.ndarray:
     """A bus frame as the task's LeRobot policies were trained to see it: LIBERO mirrored in W."""
-    if task.partition("/")[0] == "libero_10":
+    if mirrored_for_policy(task):
         return pixels[:, ::-1]
     return pixels
 
