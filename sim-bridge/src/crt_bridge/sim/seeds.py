@@ -1,13 +1,22 @@
 """Which scene seeds are for what: the one rule that keeps the test scenes unseen.
 
 A scene seed picks the object and goal placements a simulator draws (Meta-World: the seed of
-``MT1(task, seed)``, whose 50 variations are that seed's scenes). The ranges:
+``MT1(task, seed)``, whose 50 variations are that seed's scenes; LIBERO: the fixtures' placement).
+The ranges:
 
 - **training** (0-499): demonstrations, paired sets, anything a model is fitted on;
 - **dev** (500-999): checkpoint selection, tuning, the dev protocols — looked at freely;
 - **test** (1000-1999): the test protocols only, run once per shipped (policy, CRT) pair.
 
-Data collectors call :func:`refuse_test_seed`, so no training set can hold a test scene.
+LIBERO's scenes are also its suite's 50 init states per task (where every object and the robot
+start), split the same way:
+
+- **training** (init states 0-29): demonstrations;
+- **dev** (30-34): checkpoint selection, tuning;
+- **test** (35-49): the test protocols only.
+
+Data collectors call :func:`refuse_test_seed` (and, for LIBERO, :func:`refuse_test_init_state`),
+so no training set can hold a test scene.
 """
 
 from __future__ import annotations
@@ -17,9 +26,15 @@ DEV_SEEDS = range(500, 1000)
 TEST_SEEDS = range(1000, 2000)
 PURPOSES = {"dev": DEV_SEEDS, "test": TEST_SEEDS}
 
+# LIBERO ships 50 init states per task (``get_task_init_states``).
+LIBERO_INIT_STATES = 50
+TRAINING_INIT_STATES = range(0, 30)
+DEV_INIT_STATES = range(30, 35)
+TEST_INIT_STATES = range(35, LIBERO_INIT_STATES)
+
 
 class ReservedSeedRefused(ValueError):
-    """A data collector was asked for a seed the test protocols reserve."""
+    """A data collector was asked for a seed (or a LIBERO init state) the test protocols reserve."""
 
 
 def refuse_test_seed(seed: int, who: str) -> None:
@@ -28,4 +43,14 @@ def refuse_test_seed(seed: int, who: str) -> None:
         raise ReservedSeedRefused(
             f"{who}: seed {seed} is reserved for the test protocols ({TEST_SEEDS.start}-{TEST_SEEDS.stop - 1}); "
             f"collect from the training seeds ({TRAINING_SEEDS.start}-{TRAINING_SEEDS.stop - 1})"
+        )
+
+
+def refuse_test_init_state(init_state: int, who: str) -> None:
+    """Raises :class:`ReservedSeedRefused` when ``init_state`` is one of LIBERO's test init states."""
+    if init_state in TEST_INIT_STATES:
+        raise ReservedSeedRefused(
+            f"{who}: LIBERO init state {init_state} is reserved for the test protocols "
+            f"({TEST_INIT_STATES.start}-{TEST_INIT_STATES.stop - 1}); collect from the training init states "
+            f"({TRAINING_INIT_STATES.start}-{TRAINING_INIT_STATES.stop - 1})"
         )

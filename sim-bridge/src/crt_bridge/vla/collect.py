@@ -1,23 +1,32 @@
 """Expert demonstrations for the pixel policies: what the policy sees, labelled by the scripted expert.
 
-The scripted Meta-World expert (``metaworld.policies``) reads the privileged 39-float state; the
-policy we train from it sees only the camera image and the proprioceptive slice
-(:data:`crt_bridge.vla.features.METAWORLD_PROPRIO`: hand xyz + gripper, LeRobot's ``agent_pos``).
+The scripted experts read the privileged state: Meta-World's (``metaworld.policies``) the full
+39-float observation, LIBERO-10's (:mod:`crt_bridge.sim.libero_expert`) the task's privileged scene
+(``LiberoSim(privileged_state=True)``). The policy trained from them sees only the cameras, as
+LeRobot's policies of the benchmark see them (:func:`crt_bridge.vla.features.policy_view`: LIBERO
+mirrored), and the proprioception in LeRobot's layout (:func:`crt_bridge.vla.features.proprio_state`:
+Meta-World hand xyz + gripper, LIBERO end-effector pose + fingers).
 
 DART-style noise injection (Laskey et al. 2017): in a share of the episodes the executed action is
 the expert's plus Gaussian noise, while the label stays the expert's clean action, so the data
-covers the states a slightly-off policy drifts into and shows how to get back. Rendering goes
-through the same :class:`~crt_bridge.sim.metaworld.MetaWorldSim` as ``crt-sim``, so the pixels are
-the ones the bus carries.
+covers the states a slightly-off policy drifts into and shows how to get back. LIBERO's gripper
+command stays clean (the expert's +-1: a noisy one would only open or close it by chance). Rendering
+goes through the same simulators as ``crt-sim``, so the pixels are the ones the bus carries (LIBERO
+in its ``fast`` render quality, the one new LIBERO data is recorded with).
 
-Two output formats, one rollout (:func:`rollout`):
+What differs per benchmark is one :class:`Recipe` (:data:`RECIPES`) and the dataset's declaration
+(:data:`crt_bridge.vla.dataset.SPECS`); one run collects one benchmark. Two output formats, one
+rollout (:func:`rollout`):
 
-- ``--format npz`` (the single-task ``crt_pixel``'s): one ``.npz`` per task (``image`` uint8
-  [N,H,W,3], ``state`` float32 [N,4], ``action`` float32 [N,4], ``episode`` int32 [N]) and
-  ``collect.json``. Episode ``e`` draws its scene from ``(seed, e)`` as ``crt-sim`` does.
+- ``--format npz`` (the single-task ``crt_pixel``'s, Meta-World only): one ``.npz`` per task
+  (``image`` uint8 [N,H,W,3], ``state`` float32 [N,4], ``action`` float32 [N,4], ``episode`` int32
+  [N]) and ``collect.json``. Episode ``e`` draws its scene from ``(seed, e)`` as ``crt-sim`` does.
 - ``--format lerobot``: a LeRobotDataset v3 (:mod:`crt_bridge.vla.dataset`) with every frame's
-  instruction as its ``task``. Episode ``e`` of a task is scene ``(seed + e // 50, e % 50)``:
-  distinct placements, 50 per Meta-World seed. Failed expert episodes are dropped (counted) unless
+  instruction as its ``task``; with ``--per-task``, one per task under ``OUT/tasks/``, and the same
+  command run again carries on after a stop. Meta-World: episode ``e`` of a task is scene
+  ``(seed + e // 50, e % 50)``: distinct placements, 50 per Meta-World seed. LIBERO: episode ``e``
+  starts from training init state ``e % 30`` with its own fixture placement, drawn from ``(seed,
+  e)`` (:func:`libero_scene_of`). Failed expert episodes are dropped (counted) unless
   ``--keep-failed``.
 
 No pickle.
@@ -29,17 +38,37 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from crt_bridge.sim import make_simulator, resolve_tasks
-from crt_bridge.sim.seeds import ReservedSeedRefused, refuse_test_seed
+from crt_bridge.sim.seeds import (
+    LIBERO_INIT_STATES,
+    TRAINING_INIT_STATES,
+    ReservedSeedRefused,
+    refuse_test_init_state,
+    refuse_test_seed,
+)
+from crt_bridge.vla.dataset import (
+    CollectionMismatch,
+    DatasetExists,
+    single_benchmark,
+    task_slug,
+    write_lerobot,
+    write_per_task,
+)
+from crt_bridge.vla.features import policy_view, proprio_state
 
 # Meta-World's MT1 draws 50 goal variations per seed.
 VARIATIONS_PER_SEED = 50
 FORMATS = ("npz", "lerobot")
+WHO = "crt-vla-collect"
+
+# The expert's action for a frame: (task, privileged state, episode, step) -> action.
+ExpertAction = Callable[[str, np.ndarray, int, int], np.ndarray]
 
 
 @dataclass
@@ -61,39 +90,114 @@ class Episode:
         return len(self.actions)
 
 
-def rollout(sim, expert, *, episode: int, sigma: float, rng: np.random.Generator, max_steps: int,
-            scene: tuple[int, int] | None = None) -> Episode:
-    """Runs the scripted expert for one episode; the executed action gets N(0, sigma) noise."""
-    from crt_bridge.vla.features import METAWORLD_PROPRIO
+def with_noise(label: np.ndarray, sigma: float, rng: np.random.Generator, noisy_dims: int) -> np.ndarray:
+    """The executed action: ``label`` with N(0, sigma) added to its first ``noisy_dims`` floats."""
+    if not sigma:
+        return label
+    executed = label.copy()
+    executed[:noisy_dims] += rng.normal(0.0, sigma, size=noisy_dims).astype(np.float32)
+    return executed
 
+
+def rollout(sim, act: ExpertAction, *, episode: int, sigma: float, rng: np.random.Generator, max_steps: int,
+            noisy_dims: int, scene: tuple[int, int] | None = None) -> Episode:
+    """Runs the scripted expert for one episode; the executed action gets N(0, sigma) noise on its
+    first ``noisy_dims`` floats."""
     out = Episode(sim.task, sim.instruction, sigma, scene, images={camera: [] for camera in sim.cameras})
     obs = sim.reset(episode, scene)
-    for _ in range(max_steps):
-        label = np.clip(expert.action(sim.task, obs.state), -1.0, 1.0).astype(np.float32)
+    for step in range(max_steps):
+        label = np.clip(act(sim.task, obs.state, episode, step), -1.0, 1.0).astype(np.float32)
         for camera in sim.cameras:
-            out.images[camera].append(obs.images[camera])
-        out.states.append(np.asarray(obs.state, dtype=np.float32)[METAWORLD_PROPRIO])
+            out.images[camera].append(np.ascontiguousarray(policy_view(sim.task, obs.images[camera])))
+        out.states.append(proprio_state(sim.task, obs.state))
         out.actions.append(label)
-        executed = label + rng.normal(0.0, sigma, size=label.shape).astype(np.float32) if sigma else label
-        obs = sim.step(np.clip(executed, -1.0, 1.0))
+        obs = sim.step(np.clip(with_noise(label, sigma, rng, noisy_dims), -1.0, 1.0))
         if obs.success or obs.truncated:
             break
     out.success = bool(obs.success)
     return out
 
 
-def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str, noise: list[float],
-                 max_steps: int) -> tuple[dict[str, np.ndarray], dict]:
-    """``--format npz``: one task's episodes as stacked arrays (every episode, failed ones too)."""
+def scene_of(seed: int, episode: int) -> tuple[int, int]:
+    """Meta-World's scene of a task's episode ``e`` (``--format lerobot``): variation ``e % 50`` of
+    seed ``seed + e // 50``, so a task's first 50 episodes are 50 distinct placements."""
+    return seed + episode // VARIATIONS_PER_SEED, episode % VARIATIONS_PER_SEED
+
+
+def libero_scene_of(seed: int, episode: int) -> tuple[int, int]:
+    """LIBERO's scene of a task's episode ``e``: ``(seed, v)`` with ``v = e % 30 + 50 * (e // 30)``.
+
+    ``LiberoSim.reset`` reads a scene ``(s, v)`` as init state ``v % 50`` and the fixture placement
+    drawn from ``(s, v)``: so episode ``e`` starts from training init state ``e % 30`` and, ``v``
+    being one-to-one with ``e``, on a fixture placement of its own (the first 30 episodes on ``(seed,
+    e)`` itself); an episode past the 30th is a known start with the fixtures elsewhere."""
+    passes, init_state = divmod(episode, len(TRAINING_INIT_STATES))
+    return seed, TRAINING_INIT_STATES[init_state] + LIBERO_INIT_STATES * passes
+
+
+def refuse_metaworld_test_scene(scene: tuple[int, int], who: str) -> None:
+    refuse_test_seed(scene[0], who)
+
+
+def refuse_libero_test_scene(scene: tuple[int, int], who: str) -> None:
+    refuse_test_seed(scene[0], who)
+    refuse_test_init_state(scene[1] % LIBERO_INIT_STATES, who)
+
+
+def scene_seeds(seed: int, episodes: int, scenes: Callable[[int, int], tuple[int, int]] = scene_of) -> list[int]:
+    return sorted({scenes(seed, episode)[0] for episode in range(episodes)})
+
+
+def metaworld_expert() -> ExpertAction:
     from crt_bridge.sim.expert import MetaWorldExpert
 
     expert = MetaWorldExpert()
+    # Meta-World's expert is a function of the observation alone.
+    return lambda task, state, episode, step: expert.action(task, state)
+
+
+def libero_expert() -> ExpertAction:
+    from crt_bridge.sim.expert import LiberoExperts
+
+    return LiberoExperts().action  # one expert per (task, episode): it knows the skill it is in
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How one benchmark's episodes are collected; everything else is shared."""
+
+    cameras: tuple[str, ...]  # --camera's default; the first is the policy's
+    max_steps: int  # --max-steps's default
+    repo_id: str  # --repo-id's default
+    noisy_dims: int  # the executed action's floats that get DART noise
+    make_expert: Callable[[], ExpertAction]
+    scene_of: Callable[[int, int], tuple[int, int]]
+    refuse_test_scene: Callable[[tuple[int, int], str], None]
+    simulator_options: dict = field(default_factory=dict)  # make_simulator's benchmark-specific keywords
+
+
+RECIPES = {
+    "metaworld": Recipe(cameras=("corner2",), max_steps=200, repo_id="crt/metaworld-expert", noisy_dims=4,
+                        make_expert=metaworld_expert, scene_of=scene_of, refuse_test_scene=refuse_metaworld_test_scene),
+    # LeRobot caps libero_10 episodes at 520 steps; the arm's 6 floats get noise, not the gripper.
+    "libero_10": Recipe(cameras=("agentview", "wrist"), max_steps=520, repo_id="crt/libero-expert", noisy_dims=6,
+                        make_expert=libero_expert, scene_of=libero_scene_of, refuse_test_scene=refuse_libero_test_scene,
+                        simulator_options={"privileged_state": True, "render_quality": "fast"}),
+}
+
+
+def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str, noise: list[float],
+                 max_steps: int) -> tuple[dict[str, np.ndarray], dict]:
+    """``--format npz``: one Meta-World task's episodes as stacked arrays (every episode, failed ones too)."""
+    recipe = RECIPES["metaworld"]
+    act = recipe.make_expert()
     sim = make_simulator(task, seed=seed, width=size, height=size, cameras=[camera])
     rng = np.random.default_rng([seed, 7])
     images, states, actions, episode_ids = [], [], [], []
     successes = 0
     for episode in range(episodes):
-        done = rollout(sim, expert, episode=episode, sigma=noise[episode % len(noise)], rng=rng, max_steps=max_steps)
+        done = rollout(sim, act, episode=episode, sigma=noise[episode % len(noise)], rng=rng, max_steps=max_steps,
+                       noisy_dims=recipe.noisy_dims)
         images += done.images[camera]
         states += done.states
         actions += done.actions
@@ -109,30 +213,18 @@ def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str,
     return arrays, {"task": task, "episodes": episodes, "samples": len(actions), "expert_successes": successes}
 
 
-def scene_of(seed: int, episode: int) -> tuple[int, int]:
-    """``--format lerobot``'s scene of a task's episode ``e``: variation ``e % 50`` of seed
-    ``seed + e // 50``, so a task's first 50 episodes are 50 distinct placements."""
-    return seed + episode // VARIATIONS_PER_SEED, episode % VARIATIONS_PER_SEED
-
-
-def scene_seeds(seed: int, episodes: int) -> list[int]:
-    return sorted({scene_of(seed, episode)[0] for episode in range(episodes)})
-
-
-def task_episodes(task: str, *, episodes: int, seed: int, size: int, cameras: list[str], noise: list[float],
-                  max_steps: int):
+def task_episodes(task: str, recipe: Recipe, *, episodes: int, seed: int, size: int, cameras: list[str],
+                  noise: list[float], max_steps: int):
     """``--format lerobot``: yields one task's expert episodes, each on its own scene, each with its
     own noise generator (seeded by the scene), so an episode does not depend on the ones before."""
-    from crt_bridge.sim.expert import MetaWorldExpert
-
-    expert = MetaWorldExpert()
-    sim = make_simulator(task, seed=seed, width=size, height=size, cameras=cameras)
+    act = recipe.make_expert()
+    sim = make_simulator(task, seed=seed, width=size, height=size, cameras=cameras, **recipe.simulator_options)
     try:
         for episode in range(episodes):
-            scene = scene_of(seed, episode)
+            scene = recipe.scene_of(seed, episode)
             rng = np.random.default_rng([*scene, 7])
-            yield rollout(sim, expert, episode=episode, sigma=noise[episode % len(noise)], rng=rng,
-                          max_steps=max_steps, scene=scene)
+            yield rollout(sim, act, episode=episode, sigma=noise[episode % len(noise)], rng=rng,
+                          max_steps=max_steps, noisy_dims=recipe.noisy_dims, scene=scene)
     finally:
         sim.close()
 
@@ -140,66 +232,103 @@ def task_episodes(task: str, *, episodes: int, seed: int, size: int, cameras: li
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="crt-vla-collect", description=__doc__.split("\n\n")[0])
     p.add_argument("out", type=Path)
-    p.add_argument("--task", action="append", required=True)
+    p.add_argument("--task", action="append", required=True,
+                   help="metaworld/<task>-v3 (or a bare <task>-v3) or libero_10/<0..9>; one benchmark per run")
     p.add_argument("--format", choices=FORMATS, default="npz",
                    help="npz folders (crt_pixel's) or a LeRobotDataset v3 (crt_pixel_mt's)")
     p.add_argument("--episodes", type=int, default=50, help="per task")
     p.add_argument("--seed", type=int, default=100,
-                   help="scene seed (lerobot: the first; episode e uses seed + e // 50); training seeds are 0-499")
+                   help="scene seed (lerobot, Meta-World: the first, episode e uses seed + e // 50; LIBERO: the "
+                   "fixture placements' seed); training seeds are 0-499")
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--camera", action="append",
-                   help="default corner2; lerobot takes several (the first is the policy's), npz one")
+                   help="default corner2 (Meta-World) or agentview and wrist (LIBERO); lerobot takes several "
+                   "(the first is the policy's), npz one")
     p.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3],
-                   help="per-episode std of the executed-action noise, cycled")
-    p.add_argument("--max-steps", type=int, default=200)
+                   help="per-episode std of the executed-action noise, cycled (LIBERO: the arm's 6 floats)")
+    p.add_argument("--max-steps", type=int, help="per episode; default 200 (Meta-World) or 520 (LIBERO)")
     p.add_argument("--keep-failed", action="store_true",
                    help="lerobot: keep failed expert episodes (default: drop them, counted in collect.json)")
-    p.add_argument("--repo-id", default="crt/metaworld-expert", help="lerobot: the dataset's repo id")
+    p.add_argument("--per-task", action="store_true",
+                   help="lerobot: one dataset per task in OUT/tasks/<task>/; the same command run again skips "
+                   "the finished tasks and collects an unfinished one again (crt-vla-train reads the folder)")
+    p.add_argument("--repo-id", help="lerobot: the dataset's repo id (default crt/metaworld-expert or "
+                   "crt/libero-expert)")
     return p
+
+
+def refuse_test_scenes(recipe: Recipe, seed: int, episodes: int) -> None:
+    """Raises :class:`ReservedSeedRefused` if any episode's scene is one the test protocols keep."""
+    for episode in range(episodes):
+        recipe.refuse_test_scene(recipe.scene_of(seed, episode), WHO)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    cameras = args.camera or ["corner2"]
+    tasks = resolve_tasks(args.task, None)
     try:
-        seeds = scene_seeds(args.seed, args.episodes) if args.format == "lerobot" else [args.seed]
-        for seed in seeds:
-            refuse_test_seed(seed, "crt-vla-collect")
+        benchmark = single_benchmark(tasks)
+        if args.format == "npz" and benchmark != "metaworld":
+            raise ValueError("--format npz is crt_pixel's, Meta-World only; LIBERO collects with --format lerobot")
+        if args.per_task and args.format != "lerobot":
+            raise ValueError("--per-task is --format lerobot's")
+        recipe = RECIPES[benchmark]
+        if args.format == "lerobot":
+            refuse_test_scenes(recipe, args.seed, args.episodes)
+        else:
+            refuse_test_seed(args.seed, WHO)
     except ReservedSeedRefused as err:
         print(err, file=sys.stderr)
         return 2
-    tasks = resolve_tasks(args.task, None)
+    except ValueError as err:  # MixedBenchmarks, an unknown benchmark, a format it does not take
+        print(f"{WHO}: {err}", file=sys.stderr)
+        return 2
+    cameras = args.camera or list(recipe.cameras)
+    max_steps = recipe.max_steps if args.max_steps is None else args.max_steps
     if args.format == "lerobot":
-        from crt_bridge.vla.dataset import DatasetExists, write_lerobot
-
-        episodes = (episode for task in tasks for episode in task_episodes(
-            task, episodes=args.episodes, seed=args.seed, size=args.size, cameras=cameras, noise=args.noise,
-            max_steps=args.max_steps))
-        settings = {"format": "lerobot", "seed": args.seed, "scene_seeds": seeds, "size": args.size,
-                    "cameras": cameras, "noise": args.noise, "max_steps": args.max_steps,
-                    "episodes_per_task": args.episodes, "keep_failed": args.keep_failed,
-                    "argv": sys.argv[1:] if argv is None else argv}
-        try:
-            write_lerobot(args.out, episodes, repo_id=args.repo_id, cameras=cameras, size=args.size,
-                          keep_failed=args.keep_failed, settings=settings, progress=print)
-        except DatasetExists as err:
-            print(f"crt-vla-collect: {err}", file=sys.stderr)
-            return 2
-        return 0
+        return collect_lerobot(args, tasks, benchmark, recipe, cameras, max_steps,
+                               argv=sys.argv[1:] if argv is None else argv)
     if len(cameras) != 1:
-        print("crt-vla-collect: --format npz records one camera", file=sys.stderr)
+        print(f"{WHO}: --format npz records one camera", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {"seed": args.seed, "size": args.size, "camera": cameras[0], "noise": args.noise, "tasks": []}
     for task in tasks:
         start = time.monotonic()
         arrays, info = collect_task(task, episodes=args.episodes, seed=args.seed, size=args.size,
-                                    camera=cameras[0], noise=args.noise, max_steps=args.max_steps)
-        np.savez(args.out / f"{task.replace('/', '__')}.npz", **arrays)
+                                    camera=cameras[0], noise=args.noise, max_steps=max_steps)
+        np.savez(args.out / f"{task_slug(task)}.npz", **arrays)
         info["wall_s"] = round(time.monotonic() - start, 1)
         summary["tasks"].append(info)
         print(json.dumps(info), flush=True)
     (args.out / "collect.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return 0
+
+
+def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, cameras: list[str], max_steps: int,
+                    argv: list[str]) -> int:
+    """``--format lerobot``: one dataset of every task's episodes, or (``--per-task``) one per task."""
+    repo_id = args.repo_id or recipe.repo_id
+    settings = {"format": "lerobot", "benchmark": benchmark, "seed": args.seed,
+                "scene_seeds": scene_seeds(args.seed, args.episodes, recipe.scene_of), "size": args.size,
+                "cameras": cameras, "noise": args.noise, "max_steps": max_steps,
+                "episodes_per_task": args.episodes, "keep_failed": args.keep_failed, "argv": argv}
+
+    def episodes_of(task: str):
+        return task_episodes(task, recipe, episodes=args.episodes, seed=args.seed, size=args.size, cameras=cameras,
+                             noise=args.noise, max_steps=max_steps)
+
+    common = {"repo_id": repo_id, "cameras": cameras, "size": args.size, "benchmark": benchmark,
+              "keep_failed": args.keep_failed, "progress": print}
+    try:
+        if args.per_task:
+            write_per_task(args.out, tasks, episodes_of, settings={**settings, "repo_id": repo_id}, **common)
+        else:
+            write_lerobot(args.out, (episode for task in tasks for episode in episodes_of(task)), settings=settings,
+                          **common)
+    except (DatasetExists, CollectionMismatch) as err:
+        print(f"{WHO}: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

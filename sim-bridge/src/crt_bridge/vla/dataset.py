@@ -2,60 +2,149 @@
 
 Written by ``crt-vla-collect --format lerobot`` through ``LeRobotDataset.create`` / ``add_frame``
 / ``save_episode`` / ``finalize``, so anything that reads LeRobot datasets (``LeRobotDataset(repo_id,
-root=...)``, its DataLoader, ``lerobot-train --dataset.root``) reads it. Per frame:
+root=...)``, its DataLoader, ``lerobot-train --dataset.root``) reads it. One dataset holds one
+benchmark (:data:`SPECS`: its rate, robot, state and action); per frame:
 
 - ``observation.images.<camera>``: uint8 ``(H, W, 3)``, stored as PNG images (lossless, so what
-  is read back is what the simulator rendered; the frames are small, and no video codec is needed);
-- ``observation.state``: Meta-World's proprioception, hand xyz + gripper (float32, 4);
-- ``action``: the scripted expert's clean action, the label (float32, 4, in [-1, 1]);
-- ``task``: the instruction the bus frame carries (``MetaWorldSim.instruction``, ``"drawer close"``).
+  is read back is what the policy was shown; the frames are small, and no video codec is needed);
+- ``observation.state``: the proprioception in LeRobot's layout (:func:`crt_bridge.vla.features.proprio_state`):
+  Meta-World hand xyz + gripper (float32, 4), LIBERO end-effector xyz + axis-angle + the two
+  finger joints (float32, 8);
+- ``action``: the scripted expert's clean action, the label (float32, in [-1, 1]; Meta-World 4,
+  LIBERO 7);
+- ``task``: the instruction the bus frame carries (``"drawer close"``).
 
 Beside LeRobot's own ``meta/`` the root holds ``collect.json``: the settings, per task the
 episodes attempted, kept and dropped, and per episode its scene, noise, steps and outcome.
 
-:func:`load_training_arrays` reads a dataset back for ``crt-vla-train``: opened with
-``LeRobotDataset`` (its metadata, episode boundaries and task strings), the columns decoded once
-into memory.
+A per-task collection (:func:`write_per_task`, ``crt-vla-collect --per-task``) is a folder of such
+datasets, ``OUT/tasks/<task>/``, one per task, each marked finished once its task is done;
+``OUT/collect.json`` records the settings, so the same command run again carries on where a stopped
+run left off, and another command is refused.
+
+:func:`load_training_arrays` reads a dataset, or a per-task collection, back for ``crt-vla-train``:
+opened with ``LeRobotDataset`` (its metadata, episode boundaries and task strings), the columns
+decoded once into memory.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from crt_bridge.vla.collect import Episode
 from crt_bridge.vla.features import IMAGE_PREFIX, STATE_KEY
 
+if TYPE_CHECKING:
+    from crt_bridge.vla.collect import Episode
+
 ACTION_KEY = "action"
-# Meta-World's control rate (frame_skip 5 x 2.5 ms), as LeRobot's MetaworldEnv declares it.
-FPS = 80
-ROBOT_TYPE = "sawyer"
 PROVENANCE = "collect.json"
-STATE_NAMES = ["hand_x", "hand_y", "hand_z", "gripper"]
-ACTION_NAMES = ["dx", "dy", "dz", "grip"]
+# A per-task collection: its datasets' folder, and the file a task's dataset gets once it is complete
+# (written after its collect.json, so a stop while writing that leaves the task unfinished).
+PER_TASK = "per-task"
+TASKS_DIR = "tasks"
+FINISHED = "finished"
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """What a benchmark's dataset declares besides its cameras."""
+
+    fps: int
+    robot_type: str
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+
+
+SPECS = {
+    # Meta-World's control rate (frame_skip 5 x 2.5 ms), as LeRobot's MetaworldEnv declares it.
+    "metaworld": DatasetSpec(80, "sawyer", ("hand_x", "hand_y", "hand_z", "gripper"), ("dx", "dy", "dz", "grip")),
+    # robosuite's 20 Hz control. The state's rotation is the end effector's axis-angle; the fingers
+    # are robosuite's finger_joint1 (left) and finger_joint2 (right). The action is OSC_POSE's
+    # position and axis-angle deltas and the gripper (-1 open, +1 close).
+    "libero_10": DatasetSpec(
+        20, "panda",
+        ("eef_x", "eef_y", "eef_z", "eef_axis_angle_x", "eef_axis_angle_y", "eef_axis_angle_z",
+         "gripper_left", "gripper_right"),
+        ("dx", "dy", "dz", "drx", "dry", "drz", "grip"),
+    ),
+}
 
 
 class DatasetExists(FileExistsError):
     """LeRobot creates a dataset in a new folder only."""
 
 
-def features(cameras: list[str], size: int) -> dict[str, dict]:
+class MixedBenchmarks(ValueError):
+    """One dataset holds one benchmark: its state, action, rate and robot are the benchmark's."""
+
+
+class CollectionMismatch(ValueError):
+    """A per-task collection carried on with other settings than it was started with."""
+
+
+def task_benchmark(task: str) -> str:
+    """``libero_10/5`` -> ``libero_10``; refuses a benchmark without a :data:`SPECS` entry."""
+    benchmark = task.partition("/")[0]
+    if benchmark not in SPECS:
+        raise ValueError(f"no dataset layout for task {task!r}; known benchmarks: {', '.join(SPECS)}")
+    return benchmark
+
+
+def single_benchmark(tasks: Iterable[str]) -> str:
+    """The one benchmark of ``tasks``; :class:`MixedBenchmarks` when they come from several."""
+    by_benchmark: dict[str, list[str]] = {}
+    for task in tasks:
+        by_benchmark.setdefault(task_benchmark(task), []).append(task)
+    if len(by_benchmark) != 1:
+        groups = "; ".join(f"{name}: {', '.join(names)}" for name, names in by_benchmark.items())
+        raise MixedBenchmarks(f"one dataset holds one benchmark's tasks (their state and action differ); got {groups}"
+                              " — collect each benchmark into its own dataset")
+    return next(iter(by_benchmark))
+
+
+def features(spec: DatasetSpec, cameras: list[str], size: int) -> dict[str, dict]:
     """The dataset's LeRobot feature declaration."""
     out = {f"{IMAGE_PREFIX}{camera}": {"dtype": "image", "shape": (size, size, 3),
                                        "names": ["height", "width", "channels"]} for camera in cameras}
-    out[STATE_KEY] = {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": STATE_NAMES}
-    out[ACTION_KEY] = {"dtype": "float32", "shape": (len(ACTION_NAMES),), "names": ACTION_NAMES}
+    out[STATE_KEY] = {"dtype": "float32", "shape": (len(spec.state_names),), "names": list(spec.state_names)}
+    out[ACTION_KEY] = {"dtype": "float32", "shape": (len(spec.action_names),), "names": list(spec.action_names)}
     return out
 
 
 def is_lerobot_dataset(path: Path) -> bool:
     return (Path(path) / "meta" / "info.json").is_file()
+
+
+def task_slug(task: str) -> str:
+    """A task's name as a file or folder name: ``libero_10/5`` -> ``libero_10__5``."""
+    return task.replace("/", "__")
+
+
+def task_root(out: Path, task: str) -> Path:
+    """Where a per-task collection keeps ``task``'s dataset."""
+    return Path(out) / TASKS_DIR / task_slug(task)
+
+
+def is_finished(root: Path) -> bool:
+    return (Path(root) / FINISHED).is_file()
+
+
+def _read_json(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def is_per_task_collection(path: Path) -> bool:
+    record = _read_json(Path(path) / PROVENANCE)
+    return bool(record) and record.get("layout") == PER_TASK
 
 
 def _quiet_datasets() -> None:
@@ -66,11 +155,13 @@ def _quiet_datasets() -> None:
 
 
 def write_lerobot(root: Path, episodes: Iterable[Episode], *, repo_id: str, cameras: list[str], size: int,
-                  keep_failed: bool = False, settings: dict | None = None,
+                  benchmark: str = "metaworld", keep_failed: bool = False, settings: dict | None = None,
                   progress: Callable[[str], None] | None = None) -> dict:
-    """Writes ``episodes`` into a new LeRobotDataset at ``root``; returns the provenance written
-    to ``root/collect.json``. A failed episode is dropped (and counted) unless ``keep_failed``."""
+    """Writes ``episodes`` (all of ``benchmark``'s tasks) into a new LeRobotDataset at ``root``;
+    returns the provenance written to ``root/collect.json``. A failed episode is dropped (and
+    counted) unless ``keep_failed``."""
     root = Path(root)
+    spec = SPECS[benchmark]
     if root.exists() and any(root.iterdir()):
         raise DatasetExists(f"{root} exists and is not empty; LeRobot writes a dataset into a new folder")
     if root.exists():
@@ -78,13 +169,15 @@ def write_lerobot(root: Path, episodes: Iterable[Episode], *, repo_id: str, came
     _quiet_datasets()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    dataset = LeRobotDataset.create(repo_id, fps=FPS, root=root, features=features(cameras, size),
-                                    robot_type=ROBOT_TYPE, use_videos=False)
+    dataset = LeRobotDataset.create(repo_id, fps=spec.fps, root=root, features=features(spec, cameras, size),
+                                    robot_type=spec.robot_type, use_videos=False)
     tasks: dict[str, dict] = {}
     records = []
     started = last = time.monotonic()
     try:
         for episode in episodes:
+            if task_benchmark(episode.task) != benchmark:
+                raise MixedBenchmarks(f"a {benchmark} dataset cannot hold an episode of {episode.task}")
             rolled_out = time.monotonic()
             task = tasks.setdefault(episode.task, {"task": episode.task, "instruction": episode.instruction,
                                                    "attempted": 0, "kept": 0, "dropped": 0, "failed": 0,
@@ -117,14 +210,81 @@ def write_lerobot(root: Path, episodes: Iterable[Episode], *, repo_id: str, came
                 progress(json.dumps({**record, "elapsed_s": round(now - started, 1)}))
     finally:
         dataset.finalize()
-    provenance = {**(settings or {}), "repo_id": repo_id, "fps": FPS, "robot_type": ROBOT_TYPE,
-                  "features": sorted(features(cameras, size)),
+    provenance = {**(settings or {}), "repo_id": repo_id, "benchmark": benchmark, "fps": spec.fps,
+                  "robot_type": spec.robot_type, "features": sorted(features(spec, cameras, size)),
                   "episodes": dataset.meta.total_episodes, "frames": dataset.meta.total_frames,
                   "dropped": sum(t["dropped"] for t in tasks.values()),
                   "wall_s": round(time.monotonic() - started, 1),
                   "tasks": list(tasks.values()), "episode_log": records}
     (root / PROVENANCE).write_text(json.dumps(provenance, indent=2) + "\n")
     return provenance
+
+
+def write_per_task(out: Path, tasks: list[str], episodes_of: Callable[[str], Iterable[Episode]], *, repo_id: str,
+                   cameras: list[str], size: int, benchmark: str, keep_failed: bool = False, settings: dict,
+                   progress: Callable[[str], None] | None = None) -> dict[str, list[str]]:
+    """A per-task collection at ``out``: ``task``'s episodes (``episodes_of(task)``, made only when
+    the task is collected) into ``out/tasks/<task>/``, task after task, each marked finished when done.
+
+    ``out`` new: the settings (all but ``argv``) and the tasks are recorded first. ``out`` a per-task
+    collection with the same record: its finished tasks are skipped and an unfinished task's folder
+    (a stopped run's) is deleted and collected again; another record is :class:`CollectionMismatch`.
+    Returns the tasks skipped and collected."""
+    out = Path(out)
+    _claim_per_task(out, {"layout": PER_TASK, "tasks": list(tasks),
+                          "settings": {k: v for k, v in settings.items() if k != "argv"}, "argv": settings.get("argv")})
+    done: dict[str, list[str]] = {"skipped": [], "collected": []}
+    for task in tasks:
+        root = task_root(out, task)
+        if is_finished(root):
+            _report(progress, {"task": task, "skipped": f"finished before: {root}"})
+            done["skipped"].append(task)
+            continue
+        if root.exists():
+            # A stopped run's dataset: LeRobot cannot append to it safely, so the task starts over.
+            _report(progress, {"task": task, "restarted": f"deleted the unfinished dataset {root}"})
+            shutil.rmtree(root)
+        write_lerobot(root, episodes_of(task), repo_id=repo_id, cameras=cameras, size=size, benchmark=benchmark,
+                      keep_failed=keep_failed, settings=settings, progress=progress)
+        (root / FINISHED).write_text(time.strftime("%Y-%m-%dT%H:%M:%S%z") + "\n")
+        done["collected"].append(task)
+    return done
+
+
+def _report(progress: Callable[[str], None] | None, line: dict) -> None:
+    if progress:
+        progress(json.dumps(line))
+
+
+def _claim_per_task(out: Path, record: dict) -> None:
+    """Records ``record`` in a new ``out``, or checks that an existing collection was started with it."""
+    before = _read_json(out / PROVENANCE)
+    if before is None:
+        if out.exists() and any(out.iterdir()):
+            raise DatasetExists(f"{out} exists, is not empty and holds no per-task collection")
+        out.mkdir(parents=True, exist_ok=True)
+        (out / PROVENANCE).write_text(json.dumps(record, indent=2) + "\n")
+        return
+    if before.get("layout") != PER_TASK:
+        raise DatasetExists(f"{out} holds one LeRobotDataset, not a per-task collection; collect into a new folder")
+    was = {**before["settings"], "tasks": before["tasks"]}
+    now = {**record["settings"], "tasks": record["tasks"]}
+    differ = sorted(key for key in set(was) | set(now) if was.get(key) != now.get(key))
+    if differ:
+        changes = ", ".join(f"{k} {was.get(k)!r} -> {now.get(k)!r}" for k in differ)
+        raise CollectionMismatch(f"{out} was started with other settings ({changes}); to carry on, run its own "
+                                 f"command again ({before['argv']}), or collect into a new folder")
+
+
+def finished_task_roots(out: Path) -> list[Path]:
+    """A per-task collection's datasets, in its tasks' order; refuses one with a task not finished."""
+    record = json.loads((Path(out) / PROVENANCE).read_text())
+    roots = [task_root(out, task) for task in record["tasks"]]
+    unfinished = [task for task, root in zip(record["tasks"], roots, strict=True) if not is_finished(root)]
+    if unfinished:
+        raise ValueError(f"{out}: task(s) {', '.join(unfinished)} not collected yet; run its command again "
+                         f"to finish them ({record['argv']})")
+    return roots
 
 
 @dataclass
@@ -145,46 +305,94 @@ class TrainingArrays:
 
 def load_training_arrays(root: Path, camera: str | None = None, batch: int = 2048) -> TrainingArrays:
     """Opens ``root`` with ``LeRobotDataset`` and decodes its frames once: the image of ``camera``
-    (default: the dataset's first camera), ``observation.state``, ``action``, episode and task."""
-    _quiet_datasets()
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    (default: the dataset's first camera, the collector's first ``--camera``), ``observation.state``,
+    ``action``, episode and task.
 
+    ``root`` may be a per-task collection (:func:`write_per_task`): its datasets are read one after
+    another into one set of arrays, each dataset's episode indices following the ones before, the
+    instructions one sorted vocabulary."""
+    _quiet_datasets()
     root = Path(root)
-    info = json.loads((root / "meta" / "info.json").read_text())
-    dataset = LeRobotDataset(info.get("repo_id", "crt/local"), root=root)
-    image_keys = dataset.meta.image_keys
-    if not image_keys:
-        raise ValueError(f"{root} has no image feature")
-    key = f"{IMAGE_PREFIX}{camera}" if camera else image_keys[0]
-    if key not in image_keys:
-        raise ValueError(f"{root} has no {key}; its cameras are {image_keys}")
-    height, width, _ = dataset.meta.features[key]["shape"]
-    if height != width:
-        raise ValueError(f"{key} is {height}x{width}; the pixel policies take square images")
-    columns = dataset.hf_dataset.with_format("numpy", columns=[key, STATE_KEY, ACTION_KEY, "episode_index",
-                                                               "task_index"])
-    n = len(columns)
-    images = np.empty((n, 3, height, width), dtype=np.uint8)
+    per_task = is_per_task_collection(root)
+    roots = finished_task_roots(root) if per_task else [root]
+    datasets = [_open_dataset(path) for path in roots]
+    camera, key, size = _image_key(datasets, roots, camera)
+    widths = {(d.meta.features[STATE_KEY]["shape"][0], d.meta.features[ACTION_KEY]["shape"][0]) for d in datasets}
+    if len(widths) != 1:
+        raise ValueError(f"{root}: its datasets differ in state or action width {sorted(widths)}")
+    by_index = [_instructions_by_index(dataset) for dataset in datasets]
+    instructions = sorted({name for names in by_index for name in names.values()})
+    n = sum(len(dataset.hf_dataset) for dataset in datasets)
+    images = np.empty((n, 3, size, size), dtype=np.uint8)
     parts: dict[str, list[np.ndarray]] = {STATE_KEY: [], ACTION_KEY: [], "episode_index": [], "task_index": []}
-    for start in range(0, n, batch):
-        rows = columns[start:start + batch]
-        images[start:start + len(rows[ACTION_KEY])] = np.asarray(rows[key]).transpose(0, 3, 1, 2)
-        for name in parts:
-            parts[name].append(np.asarray(rows[name]))
-    tasks = dataset.meta.tasks  # DataFrame indexed by the task string, column task_index
-    by_index = {int(index): str(name) for name, index in zip(tasks.index, tasks["task_index"], strict=True)}
-    instructions = sorted(by_index.values())
-    ours = np.zeros(max(by_index) + 1, dtype=np.int64)  # the dataset's task_index -> ours (sorted)
-    for index, name in by_index.items():
-        ours[index] = instructions.index(name)
-    task_ids = ours[np.concatenate(parts["task_index"]).astype(np.int64)]
-    provenance = root / PROVENANCE
-    meta = {"root": str(root), "repo_id": dataset.repo_id, "frames": n, "episodes": dataset.meta.total_episodes,
-            "camera": key[len(IMAGE_PREFIX):], "size": height,
-            "collect": json.loads(provenance.read_text()) if provenance.is_file() else None}
+    start = episode_offset = 0
+    for dataset, names in zip(datasets, by_index, strict=True):
+        columns = _decode_into(dataset, key, images[start:start + len(dataset.hf_dataset)], batch)
+        ours = np.zeros(max(names) + 1, dtype=np.int64)  # the dataset's task_index -> ours (sorted)
+        for index, name in names.items():
+            ours[index] = instructions.index(name)
+        parts[STATE_KEY].append(columns[STATE_KEY])
+        parts[ACTION_KEY].append(columns[ACTION_KEY])
+        parts["episode_index"].append(columns["episode_index"].astype(np.int64) + episode_offset)
+        parts["task_index"].append(ours[columns["task_index"].astype(np.int64)])
+        start += len(dataset.hf_dataset)
+        episode_offset += dataset.meta.total_episodes
+    meta = {"root": str(root), "repo_id": datasets[0].repo_id, "frames": n, "episodes": episode_offset,
+            "camera": camera, "size": size, "collect": _read_json(root / PROVENANCE)}
     if meta["collect"]:
         meta["collect"].pop("episode_log", None)
+    if per_task:
+        meta["datasets"] = [{"root": str(path), "frames": len(dataset.hf_dataset),
+                             "episodes": dataset.meta.total_episodes} for path, dataset in zip(roots, datasets,
+                                                                                              strict=True)]
     return TrainingArrays(images, np.concatenate(parts[STATE_KEY]).astype(np.float32),
                           np.concatenate(parts[ACTION_KEY]).astype(np.float32),
-                          np.concatenate(parts["episode_index"]).astype(np.int64), task_ids, instructions,
-                          key[len(IMAGE_PREFIX):], height, meta)
+                          np.concatenate(parts["episode_index"]), np.concatenate(parts["task_index"]),
+                          instructions, camera, size, meta)
+
+
+def _open_dataset(root: Path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    info = json.loads((root / "meta" / "info.json").read_text())
+    return LeRobotDataset(info.get("repo_id", "crt/local"), root=root)
+
+
+def _image_key(datasets: list, roots: list[Path], camera: str | None) -> tuple[str, str, int]:
+    """The camera (default: the first dataset's first), its feature key and its (square) size, the
+    same in every dataset."""
+    shapes = set()
+    for dataset, root in zip(datasets, roots, strict=True):
+        image_keys = dataset.meta.image_keys
+        if not image_keys:
+            raise ValueError(f"{root} has no image feature")
+        camera = camera or image_keys[0][len(IMAGE_PREFIX):]
+        key = f"{IMAGE_PREFIX}{camera}"
+        if key not in image_keys:
+            raise ValueError(f"{root} has no {key}; its cameras are {image_keys}")
+        shapes.add(tuple(dataset.meta.features[key]["shape"]))
+    if len(shapes) != 1:
+        raise ValueError(f"the datasets' {key} differ in shape: {sorted(shapes)}")
+    height, width, _ = shapes.pop()
+    if height != width:
+        raise ValueError(f"{key} is {height}x{width}; the pixel policies take square images")
+    return camera, key, height
+
+
+def _instructions_by_index(dataset) -> dict[int, str]:
+    tasks = dataset.meta.tasks  # DataFrame indexed by the task string, column task_index
+    return {int(index): str(name) for name, index in zip(tasks.index, tasks["task_index"], strict=True)}
+
+
+def _decode_into(dataset, key: str, images: np.ndarray, batch: int) -> dict[str, np.ndarray]:
+    """Decodes ``dataset``'s frames in batches: ``key``'s images into ``images`` (``[N, 3, H, W]``),
+    the other columns returned."""
+    names = (STATE_KEY, ACTION_KEY, "episode_index", "task_index")
+    columns = dataset.hf_dataset.with_format("numpy", columns=[key, *names])
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in names}
+    for start in range(0, len(columns), batch):
+        rows = columns[start:start + batch]
+        images[start:start + len(rows[ACTION_KEY])] = np.asarray(rows[key]).transpose(0, 3, 1, 2)
+        for name in names:
+            parts[name].append(np.asarray(rows[name]))
+    return {name: np.concatenate(values) for name, values in parts.items()}

@@ -10,7 +10,9 @@
     crt-vla-train runs/vla/mt-data --out runs/vla/mt-policy --epochs 20 --resume   # carries on
 
 The data picks the policy: npz folders train ``crt_pixel``, a LeRobotDataset (read through
-``LeRobotDataset``, :mod:`crt_bridge.vla.dataset`) trains ``crt_pixel_mt`` on its instructions.
+``LeRobotDataset``, :mod:`crt_bridge.vla.dataset`), or a ``crt-vla-collect --per-task`` folder of
+them, trains ``crt_pixel_mt`` on its instructions, seeing one camera (``--camera``, default the
+dataset's first), with the data's state and action widths (Meta-World 4 and 4, LIBERO 8 and 7).
 
 One loop a reader holds in their head: load the arrays, hold out whole episodes per task for
 validation (``--val-fraction``), compute the state statistics on the training episodes (the
@@ -74,15 +76,19 @@ def load_npz(folders: list[Path]) -> Samples:
                    int(meta["size"]), meta)
 
 
-def load_data(paths: list[Path]) -> Samples:
-    from crt_bridge.vla.dataset import is_lerobot_dataset, load_training_arrays
+def load_data(paths: list[Path], camera: str | None = None) -> Samples:
+    """npz folders, or one LeRobotDataset (or ``crt-vla-collect --per-task`` folder of them), whose
+    ``camera`` (default: its first) the policy sees."""
+    from crt_bridge.vla.dataset import is_lerobot_dataset, is_per_task_collection, load_training_arrays
 
-    lerobot = [is_lerobot_dataset(path) for path in paths]
+    lerobot = [is_lerobot_dataset(path) or is_per_task_collection(path) for path in paths]
     if not any(lerobot):
+        if camera:
+            raise ValueError("--camera picks a LeRobotDataset's camera; an npz folder holds one")
         return load_npz(paths)
     if len(paths) != 1:
-        raise ValueError("give one LeRobotDataset (or only crt-vla-collect npz folders)")
-    a = load_training_arrays(paths[0])
+        raise ValueError("give one LeRobotDataset or per-task folder (or only crt-vla-collect npz folders)")
+    a = load_training_arrays(paths[0], camera)
     return Samples(a.images, a.states, a.actions, a.episodes, a.task_ids, a.instructions, a.camera, a.size, a.meta)
 
 
@@ -104,7 +110,10 @@ def split_episodes(samples: Samples, fraction: float, seed: int) -> list[int]:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="crt-vla-train", description=__doc__.split("\n\n")[0])
-    p.add_argument("data", type=Path, nargs="+", help="crt-vla-collect npz folders, or one LeRobotDataset root")
+    p.add_argument("data", type=Path, nargs="+",
+                   help="crt-vla-collect npz folders, or one LeRobotDataset root (or --per-task folder)")
+    p.add_argument("--camera", help="a LeRobotDataset's camera the policy sees (default: its first: corner2, "
+                   "agentview); one camera per policy for now")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--epochs", type=int, default=14, help="of the cosine schedule (a resumed run keeps it)")
     p.add_argument("--batch-size", type=int, default=64)
@@ -125,9 +134,13 @@ def parser() -> argparse.ArgumentParser:
 
 
 def run_settings(args, samples: Samples, held_out: list[int]) -> dict:
-    return {**{name: str(getattr(args, name)) for name in RUN_SETTINGS},
-            "data": [str(path.resolve()) for path in args.data], "samples": len(samples.actions),
-            "held_out_episodes": held_out}
+    settings = {**{name: str(getattr(args, name)) for name in RUN_SETTINGS},
+                "data": [str(path.resolve()) for path in args.data], "samples": len(samples.actions),
+                "held_out_episodes": held_out}
+    if args.camera:
+        # Only when named, so a run started before --camera existed still resumes.
+        settings["camera"] = args.camera
+    return settings
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -143,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     try:
-        samples = load_data(args.data)
+        samples = load_data(args.data, args.camera)
     except (ValueError, FileNotFoundError) as err:
         print(f"crt-vla-train: {err}", file=sys.stderr)
         return 2
@@ -181,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     if multitask:
         extra = {"channels": tuple(args.channels)} if args.channels else {}
         config = pixel_mt_policy.default_config(samples.camera, samples.size, samples.instructions, lr=args.lr,
-                                                **extra)
+                                                state_dim=samples.states.shape[1],
+                                                action_dim=samples.actions.shape[1], **extra)
         policy = pixel_mt_policy.CrtPixelMtPolicy(config)
         preprocessor, postprocessor = pixel_mt_policy.make_crt_pixel_mt_pre_post_processors(config, stats)
     else:
