@@ -28,6 +28,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from .layers import restore_from_head
+
 FAMILY = "nafnet"
 
 
@@ -156,11 +158,4 @@ class ConvRestorer(nn.Module):
         for up, decoder, skip in zip(self.ups, self.decoders, reversed(skips), strict=True):
             x = decoder(up(x) + skip)
         out = self.unstem(self.head(x)).to(image.dtype)
-        mask_logits = None
-        if self.cfg.mask_gate:
-            out, mask_logits = out[:, :3], out[:, 3:]
-            out = torch.sigmoid(mask_logits) * out
-        if self.cfg.residual:
-            out = image + out
-        out = out.clamp(0.0, 1.0)
-        return (out, mask_logits) if return_mask_logits else out
+        return restore_from_head(image, out, self.cfg, return_mask_logits)

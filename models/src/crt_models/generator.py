@@ -29,7 +29,7 @@ from torch import nn
 
 from .conv_restorer import FAMILY as CONV_FAMILY
 from .conv_restorer import ConvConfig, ConvRestorer
-from .layers import Block, ShiftedPatchTokenization, rope_2d, unpatchify
+from .layers import Block, ShiftedPatchTokenization, restore_from_head, rope_2d, unpatchify
 
 
 @dataclass(frozen=True)
@@ -161,14 +161,7 @@ class CRTGenerator(nn.Module):
         for block in self.blocks:
             x = block(x, rope)
         out = unpatchify(self.head(self.norm(x)), p, h, w, self.out_channels).to(image.dtype)
-        mask_logits = None
-        if self.cfg.mask_gate:
-            out, mask_logits = out[:, :3], out[:, 3:]
-            out = torch.sigmoid(mask_logits) * out
-        if self.cfg.residual:
-            out = image + out
-        out = out.clamp(0.0, 1.0)
-        return (out, mask_logits) if return_mask_logits else out
+        return restore_from_head(image, out, self.cfg, return_mask_logits)
 
 
 def count_parameters(model: nn.Module) -> int:

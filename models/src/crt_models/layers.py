@@ -192,3 +192,17 @@ class Block(nn.Module):
     def forward(self, x: torch.Tensor, rope: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         x = x + self.attn(self.norm1(x), rope)
         return x + self.mlp(self.norm2(x))
+
+
+def restore_from_head(image: torch.Tensor, out: torch.Tensor, cfg, return_mask_logits: bool = False):
+    """A generator head's output [B,3(+1),H,W] as the restored frame, the same for every family:
+    with `cfg.mask_gate` the 4th channel is the gate's logits and scales the correction; with
+    `cfg.residual` the correction is added to the input; clamped to [0,1]."""
+    mask_logits = None
+    if cfg.mask_gate:
+        out, mask_logits = out[:, :3], out[:, 3:]
+        out = torch.sigmoid(mask_logits) * out
+    if cfg.residual:
+        out = image + out
+    out = out.clamp(0.0, 1.0)
+    return (out, mask_logits) if return_mask_logits else out
