@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let protos = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../protos");
+    // Read at run time, not baked in with `env!`: a build script binary cargo reuses from another
+    // checkout of the same sources (a shared target directory) must still find this one's schema.
+    let protos = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR")?).join("../../protos");
     let schema = protos.join("crt/v1/messages.proto");
     println!("cargo:rerun-if-changed={}", schema.display());
 

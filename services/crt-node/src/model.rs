@@ -58,37 +58,58 @@ impl RestorationModel {
         self.mask_name.is_some()
     }
 
-    /// Runs a batch of `n` CHW images of `height` × `width`; writes the restored batch into
-    /// `output` and, when the model has one and `mask` is given, its mask (`n × H × W`).
-    pub fn run(
+    /// Runs a batch of `n` CHW images of `height` × `width` and hands the restored batch, and
+    /// the mask (`n × H × W`) when the model has one, to `consume`, which reads them where ONNX
+    /// Runtime left them (a 360² two-camera batch is 3 MB of floats: copying it out costs as much
+    /// as converting it back to pixels).
+    pub fn run_with<R>(
         &mut self,
         input: &[f32],
         (n, height, width): (usize, usize, usize),
-        output: &mut Vec<f32>,
-        mask: Option<&mut Vec<f32>>,
-    ) -> Result<()> {
+        consume: impl FnOnce(&[f32], Option<&[f32]>) -> R,
+    ) -> Result<R> {
         let shape = [n, 3, height, width];
         let tensor = TensorRef::from_array_view((shape, input))?;
         let outputs = self
             .session
             .run(ort::inputs![self.input_name.as_str() => tensor])?;
-        let (out_shape, values) = outputs[self.output_name.as_str()].try_extract_tensor::<f32>()?;
+        let (out_shape, restored) =
+            outputs[self.output_name.as_str()].try_extract_tensor::<f32>()?;
         let expected: Vec<i64> = shape.iter().map(|&d| d as i64).collect();
         if **out_shape != expected[..] {
             bail!("model returned shape {out_shape:?}, expected {expected:?}");
         }
-        output.clear();
-        output.extend_from_slice(values);
-        if let (Some(name), Some(mask)) = (&self.mask_name, mask) {
-            let (mask_shape, values) = outputs[name.as_str()].try_extract_tensor::<f32>()?;
-            let expected = [n as i64, 1, height as i64, width as i64];
-            if **mask_shape != expected[..] {
-                bail!("model returned a mask of shape {mask_shape:?}, expected {expected:?}");
+        let mask = match &self.mask_name {
+            Some(name) => {
+                let (mask_shape, values) = outputs[name.as_str()].try_extract_tensor::<f32>()?;
+                let expected = [n as i64, 1, height as i64, width as i64];
+                if **mask_shape != expected[..] {
+                    bail!("model returned a mask of shape {mask_shape:?}, expected {expected:?}");
+                }
+                Some(values)
             }
-            mask.clear();
-            mask.extend_from_slice(values);
-        }
-        Ok(())
+            None => None,
+        };
+        Ok(consume(restored, mask))
+    }
+
+    /// [`Self::run_with`] copying the restored batch into `output` and, when the model has one
+    /// and `mask` is given, its mask.
+    pub fn run(
+        &mut self,
+        input: &[f32],
+        shape: (usize, usize, usize),
+        output: &mut Vec<f32>,
+        mask: Option<&mut Vec<f32>>,
+    ) -> Result<()> {
+        self.run_with(input, shape, |restored, predicted| {
+            output.clear();
+            output.extend_from_slice(restored);
+            if let (Some(predicted), Some(mask)) = (predicted, mask) {
+                mask.clear();
+                mask.extend_from_slice(predicted);
+            }
+        })
     }
 }
 

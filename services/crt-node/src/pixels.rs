@@ -31,14 +31,18 @@ pub fn chw_to_rgb8(src: &[f32], dst: &mut [u8]) {
 }
 
 /// `(value * 255).round().clamp(0, 255)` as u8, NaN to 0: rounding half away from zero, which the
-/// Python restorer reproduces. Written without `f32::round`, which on the x86-64 baseline is a
-/// call into libm per value (a third of the node's own time on a 360² frame): clamped first, the
-/// value is in [0, 255], where truncation is the floor and `value - floor` is exact.
+/// Python restorer reproduces. Written so that a loop of it vectorizes on the x86-64 baseline:
+/// no `f32::round` (a call into libm per value) and no saturating float-to-int cast (scalar
+/// code). `max` maps NaN to 0 and, with `min`, puts the value in [0, 255], where truncation is
+/// the floor and `value - floor` is exact.
+#[inline]
+#[allow(clippy::manual_clamp)] // `clamp` keeps NaN, which the unchecked cast below must not see
 fn to_u8(value: f32) -> u8 {
-    let scaled = (value * 255.0).clamp(0.0, 255.0);
-    // `as` truncates, saturates and maps NaN to 0; NaN's fraction compares false below.
-    let floor = scaled as u8;
-    floor + u8::from(scaled - f32::from(floor) >= 0.5)
+    let scaled = (value * 255.0).max(0.0).min(255.0);
+    // SAFETY: `scaled` is finite and in [0, 255] (NaN became 0 above), so it fits an i32.
+    let floor = unsafe { scaled.to_int_unchecked::<i32>() };
+    let rounded = floor + i32::from(scaled - floor as f32 >= 0.5);
+    rounded as u8
 }
 
 /// Bilinear resize of an RGB8 image (pixel-centre aligned, like OpenCV's INTER_LINEAR).

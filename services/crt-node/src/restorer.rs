@@ -49,8 +49,8 @@ pub struct Outcome {
 #[derive(Default)]
 struct Batch {
     input: Vec<f32>,
-    output: Vec<f32>,
-    mask: Vec<f32>,
+    /// One image's restored floats blended with its input (the `blend` gate).
+    blended: Vec<f32>,
     resized: Vec<u8>,
     restored: Vec<u8>,
 }
@@ -212,39 +212,58 @@ impl Restorer {
         group: &[usize],
         (h, w): (usize, usize),
     ) -> anyhow::Result<()> {
-        let batch = &mut self.batch;
-        batch.fill(images, group, (h, w));
+        self.batch.fill(images, group, (h, w));
         let blend = self.gate == Gate::Blend;
-        self.model.run(
-            &batch.input,
-            (group.len(), h, w),
-            &mut batch.output,
-            blend.then_some(&mut batch.mask),
-        )?;
-        if blend {
-            blend_in_place(&mut batch.output, &batch.input, &batch.mask, h * w);
-        }
-
-        let plane = 3 * h * w;
-        for (slot, &index) in group.iter().enumerate() {
-            let output = &batch.output[slot * plane..(slot + 1) * plane];
-            let image = &mut images[index];
-            let (ih, iw) = (image.height as usize, image.width as usize);
-            // A new buffer for the restored pixels: the received ones may be a read-only view
-            // into the sender's shared memory.
-            let mut pixels = vec![0u8; 3 * ih * iw];
-            if (ih, iw) == (h, w) {
-                chw_to_rgb8(output, &mut pixels);
-            } else {
-                batch.restored.resize(plane, 0);
-                chw_to_rgb8(output, &mut batch.restored);
-                resize_rgb8(&batch.restored, w, h, &mut batch.resized, iw, ih);
-                pixels.copy_from_slice(&batch.resized);
-            }
-            image.data = pixels.into();
-        }
-        Ok(())
+        let Batch {
+            input,
+            blended,
+            resized,
+            restored,
+        } = &mut self.batch;
+        self.model
+            .run_with(input, (group.len(), h, w), |outputs, mask| {
+                let (plane, pixels) = (3 * h * w, h * w);
+                for (slot, &index) in group.iter().enumerate() {
+                    let mut output = &outputs[slot * plane..(slot + 1) * plane];
+                    if let Some(mask) = mask.filter(|_| blend) {
+                        blended.clear();
+                        blended.extend_from_slice(output);
+                        blend_in_place(
+                            blended,
+                            &input[slot * plane..(slot + 1) * plane],
+                            &mask[slot * pixels..(slot + 1) * pixels],
+                            pixels,
+                        );
+                        output = blended;
+                    }
+                    write_back(&mut images[index], output, (h, w), restored, resized);
+                }
+            })
     }
+}
+
+/// Replaces `image`'s pixels with the restored CHW `output` (at the run size `(h, w)`, resized
+/// back to the image's own size where that differs).
+fn write_back(
+    image: &mut Image,
+    output: &[f32],
+    (h, w): (usize, usize),
+    restored: &mut Vec<u8>,
+    resized: &mut Vec<u8>,
+) {
+    let (ih, iw) = (image.height as usize, image.width as usize);
+    // A new buffer for the restored pixels: the received ones may be a read-only view into the
+    // sender's shared memory.
+    let mut pixels = vec![0u8; 3 * ih * iw];
+    if (ih, iw) == (h, w) {
+        chw_to_rgb8(output, &mut pixels);
+    } else {
+        restored.resize(3 * h * w, 0);
+        chw_to_rgb8(output, restored);
+        resize_rgb8(restored, w, h, resized, iw, ih);
+        pixels.copy_from_slice(resized);
+    }
+    image.data = pixels.into();
 }
 
 /// `restored ← mask · restored + (1 − mask) · input`, per image, the mask shared by the channels.

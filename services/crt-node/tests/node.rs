@@ -485,30 +485,33 @@ async fn the_threshold_decides_which_side_a_score_falls_on() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_blend_gate_keeps_the_input_where_the_mask_says_clean() {
     let harness = Harness::start("invert-with-mask.onnx", &["--gate", "blend"]).await;
-    // Left half red 0 (the fixture's mask says corrupted), right half red 255 (clean).
-    let split = image("corner2", 8, 4, |x, _, c| {
-        if c == 0 {
-            if x < 4 {
-                0
-            } else {
-                255
+    // Red 0 (the fixture's mask says corrupted) on one half, red 255 (clean) on the other; the
+    // second camera has the halves the other way round, so each image must get its own mask.
+    let split = |camera, corrupted_left: bool| {
+        image(camera, 8, 4, move |x, _, c| {
+            match (c, (x < 4) == corrupted_left) {
+                (0, true) => 0,
+                (0, false) => 255,
+                _ => 60,
             }
-        } else {
-            60
-        }
-    });
-    let restored = harness.restore(frame(0, vec![split.clone()])).await;
-    let got = &restored.images[0].data;
-    for (pixel, (out, original)) in got.chunks(3).zip(split.data.chunks(3)).enumerate() {
-        let x = pixel % 8;
-        if x < 4 {
-            assert_eq!(
-                out,
-                [255, 195, 195],
-                "pixel {pixel} should be restored (inverted)"
-            );
-        } else {
-            assert_eq!(out, original, "pixel {pixel} should keep the input");
+        })
+    };
+    let inputs = vec![split("corner2", true), split("corner3", false)];
+    let restored = harness.restore(frame(0, inputs.clone())).await;
+    for (camera, (got, input)) in restored.images.iter().zip(&inputs).enumerate() {
+        for (pixel, (out, original)) in got.data.chunks(3).zip(input.data.chunks(3)).enumerate() {
+            if original[0] == 0 {
+                assert_eq!(
+                    out,
+                    [255, 195, 195],
+                    "camera {camera} pixel {pixel} should be restored (inverted)"
+                );
+            } else {
+                assert_eq!(
+                    out, original,
+                    "camera {camera} pixel {pixel} should keep the input"
+                );
+            }
         }
     }
     assert_eq!(restored.restoration.as_ref().unwrap().mode, "blend");
