@@ -20,6 +20,7 @@ build (the summary says which build ran, as crt-node reports it):
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import gc
 import json
 import os
@@ -87,6 +88,7 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
         raw.publish(fresh_frame(templates[0], 0), now_unix_ns())
 
     received = 0
+    consumer_before = dataclasses.replace(restored.stats)
     stop = threading.Event()
 
     def consume():
@@ -143,6 +145,10 @@ def test_soak_two_cameras_at_30_hz_keeps_every_node_flat(port, rust_bin, spawn):
         "published": published,
         "achieved_hz": published / seconds,
         "restored_received": received,
+        # The consumer's own latest-only mailbox: what reached it, and what a newer frame replaced
+        # before it was read (frames still in flight when the soak stopped are neither).
+        "consumer_frames": {"arrived": restored.stats.arrived - consumer_before.arrived,
+                            "dropped": restored.stats.dropped - consumer_before.dropped},
         "crt_node_frames": {"in": crt_in, "accounted": crt_accounted, "dropped": after.dropped - before.dropped},
         "corrupt_node_frames": {"in": corrupt_after.arrived - corrupt_before.arrived,
                                 "dropped": corrupt_after.dropped - corrupt_before.dropped},

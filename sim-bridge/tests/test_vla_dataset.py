@@ -93,6 +93,30 @@ def test_the_dataset_round_trips_through_lerobots_loader(tmp_path):
         write_lerobot(root, iter(written), repo_id=REPO_ID, cameras=CAMERAS, size=SIZE)
 
 
+def test_datasets_given_together_are_read_as_one_data_set(tmp_path):
+    # A collection grown by a later one with more tasks: the second's episodes follow the first's,
+    # the instructions are one sorted vocabulary, a task in both keeps one index.
+    first = [synthetic("metaworld/reach-v3", "reach", 3, seed=1), synthetic("metaworld/reach-v3", "reach", 2, seed=2)]
+    second = [synthetic("metaworld/coffee-pull-v3", "coffee pull", 4, seed=3),
+              synthetic("metaworld/reach-v3", "reach", 1, seed=4)]
+    roots = [tmp_path / "first", tmp_path / "second"]
+    for root, episodes in zip(roots, [first, second], strict=True):
+        write_lerobot(root, iter(episodes), repo_id=REPO_ID, cameras=CAMERAS, size=SIZE)
+
+    arrays = load_training_arrays(roots)
+    frames = [(episode, step) for episode in first + second for step in range(episode.steps)]
+    assert arrays.instructions == ["coffee pull", "reach"]
+    assert [arrays.instructions[t] for t in arrays.task_ids] == [episode.instruction for episode, _ in frames]
+    assert arrays.episodes.tolist() == [0, 0, 0, 1, 1, 2, 2, 2, 2, 3]
+    np.testing.assert_array_equal(arrays.images.transpose(0, 2, 3, 1),
+                                  np.stack([e.images["corner2"][s] for e, s in frames]))
+    np.testing.assert_array_equal(arrays.actions, np.stack([e.actions[s] for e, s in frames]))
+    assert [d["episodes"] for d in arrays.meta["datasets"]] == [2, 2] and arrays.meta["root"] == [str(r) for r in roots]
+
+    with pytest.raises(ValueError, match="given twice"):
+        load_training_arrays([roots[0], tmp_path / "." / "first"])
+
+
 def test_the_collector_refuses_every_test_seed_its_scenes_would_use(tmp_path, capsys):
     # 60 episodes from seed 990 are scenes of seeds 990 and 991; from seed 999, of 999 and 1000 (test).
     assert collect.scene_seeds(990, 60) == [990, 991]

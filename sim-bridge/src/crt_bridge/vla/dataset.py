@@ -303,18 +303,23 @@ class TrainingArrays:
     meta: dict
 
 
-def load_training_arrays(root: Path, camera: str | None = None, batch: int = 2048) -> TrainingArrays:
+def load_training_arrays(root: Path | list[Path], camera: str | None = None, batch: int = 2048) -> TrainingArrays:
     """Opens ``root`` with ``LeRobotDataset`` and decodes its frames once: the image of ``camera``
     (default: the dataset's first camera, the collector's first ``--camera``), ``observation.state``,
     ``action``, episode and task.
 
-    ``root`` may be a per-task collection (:func:`write_per_task`): its datasets are read one after
-    another into one set of arrays, each dataset's episode indices following the ones before, the
-    instructions one sorted vocabulary."""
+    ``root`` may be a per-task collection (:func:`write_per_task`), or a list of datasets and
+    per-task collections (one collection grown by a later one with more tasks): their datasets are
+    read one after another into one set of arrays, each dataset's episode indices following the
+    ones before, the instructions one sorted vocabulary."""
     _quiet_datasets()
-    root = Path(root)
-    per_task = is_per_task_collection(root)
-    roots = finished_task_roots(root) if per_task else [root]
+    sources = [Path(path) for path in root] if isinstance(root, list) else [Path(root)]
+    if not sources:
+        raise ValueError("no dataset given")
+    roots = [path for source in sources
+             for path in (finished_task_roots(source) if is_per_task_collection(source) else [source])]
+    if len(set(map(_resolved, roots))) != len(roots):
+        raise ValueError(f"a dataset is given twice: {[str(path) for path in roots]}")
     datasets = [_open_dataset(path) for path in roots]
     camera, key, size = _image_key(datasets, roots, camera)
     widths = {(d.meta.features[STATE_KEY]["shape"][0], d.meta.features[ACTION_KEY]["shape"][0]) for d in datasets}
@@ -337,11 +342,13 @@ def load_training_arrays(root: Path, camera: str | None = None, batch: int = 204
         parts["task_index"].append(ours[columns["task_index"].astype(np.int64)])
         start += len(dataset.hf_dataset)
         episode_offset += dataset.meta.total_episodes
-    meta = {"root": str(root), "repo_id": datasets[0].repo_id, "frames": n, "episodes": episode_offset,
-            "camera": camera, "size": size, "collect": _read_json(root / PROVENANCE)}
-    if meta["collect"]:
-        meta["collect"].pop("episode_log", None)
-    if per_task:
+    collects = [_read_json(source / PROVENANCE) for source in sources]
+    for collect in filter(None, collects):
+        collect.pop("episode_log", None)
+    meta = {"root": str(sources[0]) if len(sources) == 1 else [str(source) for source in sources],
+            "repo_id": datasets[0].repo_id, "frames": n, "episodes": episode_offset, "camera": camera,
+            "size": size, "collect": collects[0] if len(sources) == 1 else collects}
+    if len(roots) > 1:
         meta["datasets"] = [{"root": str(path), "frames": len(dataset.hf_dataset),
                              "episodes": dataset.meta.total_episodes} for path, dataset in zip(roots, datasets,
                                                                                               strict=True)]
@@ -349,6 +356,10 @@ def load_training_arrays(root: Path, camera: str | None = None, batch: int = 204
                           np.concatenate(parts[ACTION_KEY]).astype(np.float32),
                           np.concatenate(parts["episode_index"]), np.concatenate(parts["task_index"]),
                           instructions, camera, size, meta)
+
+
+def _resolved(path: Path) -> Path:
+    return path.resolve()
 
 
 def _open_dataset(root: Path):

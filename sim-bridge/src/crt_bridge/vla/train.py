@@ -77,8 +77,8 @@ def load_npz(folders: list[Path]) -> Samples:
 
 
 def load_data(paths: list[Path], camera: str | None = None) -> Samples:
-    """npz folders, or one LeRobotDataset (or ``crt-vla-collect --per-task`` folder of them), whose
-    ``camera`` (default: its first) the policy sees."""
+    """npz folders, or LeRobotDatasets and ``crt-vla-collect --per-task`` folders of them (read as
+    one data set), whose ``camera`` (default: the first's first) the policy sees."""
     from crt_bridge.vla.dataset import is_lerobot_dataset, is_per_task_collection, load_training_arrays
 
     lerobot = [is_lerobot_dataset(path) or is_per_task_collection(path) for path in paths]
@@ -86,9 +86,9 @@ def load_data(paths: list[Path], camera: str | None = None) -> Samples:
         if camera:
             raise ValueError("--camera picks a LeRobotDataset's camera; an npz folder holds one")
         return load_npz(paths)
-    if len(paths) != 1:
-        raise ValueError("give one LeRobotDataset or per-task folder (or only crt-vla-collect npz folders)")
-    a = load_training_arrays(paths[0], camera)
+    if not all(lerobot):
+        raise ValueError("give LeRobotDatasets and per-task folders, or only crt-vla-collect npz folders, not both")
+    a = load_training_arrays(list(paths), camera)
     return Samples(a.images, a.states, a.actions, a.episodes, a.task_ids, a.instructions, a.camera, a.size, a.meta)
 
 
@@ -111,7 +111,7 @@ def split_episodes(samples: Samples, fraction: float, seed: int) -> list[int]:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="crt-vla-train", description=__doc__.split("\n\n")[0])
     p.add_argument("data", type=Path, nargs="+",
-                   help="crt-vla-collect npz folders, or one LeRobotDataset root (or --per-task folder)")
+                   help="crt-vla-collect npz folders, or LeRobotDataset roots and --per-task folders (one data set)")
     p.add_argument("--camera", help="a LeRobotDataset's camera the policy sees (default: its first: corner2, "
                    "agentview); one camera per policy for now")
     p.add_argument("--out", type=Path, required=True)
