@@ -1,0 +1,26 @@
+#!/bin/bash
+# Dev-scene check of one crt_pixel_mt snapshot (issue #14): each task x 10 scenes of dev seed 500,
+# clean frames, 200-step cap.
+#   scripts/mt-dev.sh RUN EPOCH [TASK...]
+# RUN is a training folder under runs/vla/ (its epochs/EPOCH snapshot is checked); the tasks default
+# to the twelve of runs/vla/mt12-policy: the ten of the first run, then coffee-pull and
+# coffee-push. Results in runs/vla/RUN-dev/EPOCH/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+run=$1
+epoch=$2
+shift 2
+names=("$@")
+if [ ${#names[@]} -eq 0 ]; then
+  names=(reach-v3 push-v3 pick-place-v3 door-open-v3 drawer-open-v3 drawer-close-v3
+    button-press-topdown-v3 peg-insert-side-v3 window-open-v3 window-close-v3 coffee-pull-v3 coffee-push-v3)
+fi
+tasks=()
+for task in "${names[@]}"; do
+  tasks+=(--task "$task")
+done
+out="runs/vla/$run-dev"
+mkdir -p "$out"
+nice -n 5 .venv/bin/crt-eval "${tasks[@]}" --seed 500 --episodes 10 --conditions clean --max-steps 200 --size 120 \
+  --policy.path "runs/vla/$run/epochs/$epoch" --label crt_pixel_mt --out "$out/$epoch" \
+  --no-progress > "$out/$epoch.log" 2>&1
