@@ -9,6 +9,9 @@
     crt-vla-train runs/vla/mt-data --out runs/vla/mt-policy --epochs 20 --time-budget-min 60
     crt-vla-train runs/vla/mt-data --out runs/vla/mt-policy --epochs 20 --resume   # carries on
 
+    # the augmentation twin: the same policy, half its samples shown corrupted (the paper's five):
+    crt-vla-train runs/vla/mt-data --out runs/vla/mt-twin --epochs 20 --corrupt-share 0.5 --corruption-seed 0
+
 The data picks the policy: npz folders train ``crt_pixel``, a LeRobotDataset (read through
 ``LeRobotDataset``, :mod:`crt_bridge.vla.dataset`), or a ``crt-vla-collect --per-task`` folder of
 them, trains ``crt_pixel_mt`` on its instructions, seeing one camera (``--camera``, default the
@@ -128,6 +131,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="carry on from --out's last epoch (training_state/)")
     p.add_argument("--snapshot-every", type=int, default=0,
                    help="also keep every Nth epoch's checkpoint in OUT/epochs/NNN (for the dev protocol to choose)")
+    p.add_argument("--corrupt-share", type=float, default=0.0,
+                   help="the augmentation twin: the share of training samples shown corrupted, each with its "
+                   "episode's one of the paper's five (crt-corrupt, made once into OUT/augment/); 0: clean only")
+    p.add_argument("--corruption-seed", type=int, default=0, help="seed of the corruptions' draws (--corrupt-share)")
     p.add_argument("--time-budget-min", type=float, default=None,
                    help="stop after the epoch that passes it (resume later with --resume)")
     return p
@@ -140,6 +147,10 @@ def run_settings(args, samples: Samples, held_out: list[int]) -> dict:
     if args.camera:
         # Only when named, so a run started before --camera existed still resumes.
         settings["camera"] = args.camera
+    if args.corrupt_share:
+        # Likewise only for a twin.
+        settings["corrupt_share"] = str(args.corrupt_share)
+        settings["corruption_seed"] = str(args.corruption_seed)
     return settings
 
 
@@ -228,9 +239,26 @@ def main(argv: list[str] | None = None) -> int:
     image_key = f"observation.images.{samples.camera}"
     task_ids = torch.from_numpy(samples.task_ids) if multitask else None
 
-    def batch_of(idx):
+    corrupted = None
+    if args.corrupt_share:
+        from crt_bridge.vla import augment
+
+        if not 0.0 < args.corrupt_share <= 1.0:
+            print(f"crt-vla-train: --corrupt-share {args.corrupt_share} is outside (0, 1]", file=sys.stderr)
+            return 2
+        frames = augment.Frames(samples.images, samples.episodes,
+                                samples.task_ids if multitask else np.zeros(len(samples.episodes), np.int64),
+                                samples.camera)
+        try:
+            corrupted = augment.corrupted_copy(frames, args.out / "augment", seed=args.corruption_seed)
+        except augment.StaleCopy as err:
+            print(f"crt-vla-train: {err}", file=sys.stderr)
+            return 2
+
+    def batch_of(idx, pixels=None):
+        pixels = images[idx] if pixels is None else torch.from_numpy(pixels)
         batch = {
-            image_key: (images[idx].float() / 255.0).contiguous(memory_format=torch.channels_last),
+            image_key: (pixels.float() / 255.0).contiguous(memory_format=torch.channels_last),
             "observation.state": (states[idx] - state_mean) / state_std,
             "action": actions[idx],
         }
@@ -257,7 +285,12 @@ def main(argv: list[str] | None = None) -> int:
         order = train_idx[torch.randperm(n, generator=generator)]
         losses, l1s = [], []
         for i in range(steps_per_epoch):
-            loss, info = policy.forward(batch_of(order[i * args.batch_size : (i + 1) * args.batch_size]))
+            idx = order[i * args.batch_size : (i + 1) * args.batch_size]
+            pixels = None
+            if corrupted is not None:
+                pixels = augment.mix(samples.images, corrupted, idx.numpy(), share=args.corrupt_share,
+                                     seed=args.corruption_seed, epoch=epoch, step=i)
+            loss, info = policy.forward(batch_of(idx, pixels))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
