@@ -71,6 +71,21 @@ def test_a_protocols_seeds_must_match_its_purpose(tmp_path):
     assert len(load(write(tmp_path, seeds="[500, 501]", per_task=80)).episodes()) == 160
 
 
+def test_a_protocol_without_a_crt_is_the_policys_own_clean_condition(tmp_path):
+    policy_only = TEMPLATE[:TEMPLATE.index("[crt]")]
+    path = tmp_path / "policy.toml"
+    path.write_text(policy_only.format(name="p", purpose="dev", seeds="[500]", per_task=5))
+    protocol = load(path)
+    assert [c.name for c in protocol.conditions()] == ["clean"] and protocol.model is None
+    for extra in ('corruptions = ["water-drops"]', "gated = true"):
+        path.write_text(policy_only.replace("[policy]", f"{extra}\n[policy]").format(
+            name="p", purpose="dev", seeds="[500]", per_task=5))
+        with pytest.raises(ProtocolError, match="need a \\[crt\\] table"):
+            load(path)
+    # With a CRT, the paper's twelve.
+    assert len(load(write(tmp_path)).conditions()) == 12
+
+
 def test_scenes_are_distinct_in_the_simulator_too(gl, tmp_path):
     """Distinct (seed, variation) ids are distinct placements: checked on Meta-World itself."""
     from crt_bridge.eval.protocol_run import scene_hash
@@ -138,6 +153,9 @@ def test_the_summary_pairs_by_scene_and_the_table_says_what_the_json_says():
                "protocol_sha256": "ab" * 32, "git_revision": "abc", "summary": summary, "timeouts": 0, "episodes": 60}
     table = markdown(json.loads(json.dumps(results)))
     assert "| noise+crt | 16/20 | 80.0 | 58.4-91.9 | 0.89 | +12 / -0 (of 20) | 0.000488 **significant** |" in table
+    # Every task on its own too.
+    assert crt["per_task"] == {"t": [16, 20]}
+    assert "| t | 18/20 | 4/20 | 16/20 |" in table
 
 
 def test_committed_protocol_tables_are_what_their_json_makes():

@@ -41,7 +41,7 @@ class GraphPlan:
     zenoh_port: int
     corruption_seed: int
     needs_crt: bool
-    model: Path
+    model: Path | None  # None when no condition restores
     gate: str
     detector: Path | None
     threshold: float

@@ -40,7 +40,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from crt_bridge.eval.table import PAPER_CORRUPTIONS, Condition, paper_conditions
+from crt_bridge.eval.table import CLEAN, PAPER_CORRUPTIONS, Condition, paper_conditions
 from crt_bridge.sim.seeds import PURPOSES
 
 REPO = Path(__file__).resolve().parents[4]
@@ -82,8 +82,8 @@ class Protocol:
     gated: bool
     policy_path: Path
     policy_sha256: str
-    model: Path
-    model_sha256: str
+    model: Path | None  # None: the policy's own protocol (no [crt]), the clean condition alone
+    model_sha256: str | None
     detector: Path | None
     detector_sha256: str | None
     threshold: float
@@ -92,7 +92,10 @@ class Protocol:
 
     def conditions(self) -> list[Condition]:
         """The paper's twelve (clean, clean+crt, each corruption without and with the CRT), then,
-        when ``gated``, every +crt condition again through the detect gate."""
+        when ``gated``, every +crt condition again through the detect gate; a protocol with no CRT
+        runs the clean condition alone."""
+        if self.model is None:
+            return [Condition(CLEAN, False)]
         plain = paper_conditions(self.corruptions)
         gated = [Condition(c.corruption, True, gate="detect") for c in plain if c.restored] if self.gated else []
         return plain + gated
@@ -145,9 +148,18 @@ def load(path: str | Path) -> Protocol:
     if not 1 <= per_task <= VARIATIONS_PER_SEED * len(seeds):
         raise ProtocolError(f"{path}: episodes_per_task must be 1-{VARIATIONS_PER_SEED * len(seeds)} "
                             f"({VARIATIONS_PER_SEED} distinct scenes per seed), not {per_task}")
-    corruptions = data.get("corruptions", [spec for spec, _ in PAPER_CORRUPTIONS])
-    policy, crt = need(data, "policy", dict), need(data, "crt", dict)
+    policy = need(data, "policy", dict)
     gated = bool(data.get("gated", False))
+    if "crt" in data:
+        crt = need(data, "crt", dict)
+        corruptions = data.get("corruptions", [spec for spec, _ in PAPER_CORRUPTIONS])
+        model, model_sha256 = REPO / need(crt, "model", str, "crt."), need(crt, "sha256", str, "crt.")
+    else:
+        # The policy's own protocol: what it reaches on clean frames, with nothing in its way.
+        if data.get("corruptions") or gated:
+            raise ProtocolError(f"{path}: corruptions and gated = true need a [crt] table (a protocol without "
+                                "one runs the clean condition alone)")
+        crt, corruptions, model, model_sha256 = {}, [], None, None
     detector = crt.get("detector")
     if gated and not detector:
         raise ProtocolError(f"{path}: gated = true needs crt.detector and crt.detector_sha256")
@@ -157,7 +169,7 @@ def load(path: str | Path) -> Protocol:
         camera=data.get("camera", "corner2"), corruption_seed=int(data.get("corruption_seed", 0)),
         corruptions=list(corruptions), gated=gated,
         policy_path=REPO / need(policy, "path", str, "policy."), policy_sha256=need(policy, "sha256", str, "policy."),
-        model=REPO / need(crt, "model", str, "crt."), model_sha256=need(crt, "sha256", str, "crt."),
+        model=model, model_sha256=model_sha256,
         detector=REPO / detector if detector else None,
         detector_sha256=crt.get("detector_sha256") if detector else None,
         threshold=float(crt.get("threshold", 0.5)), source=data, sha256=hashlib.sha256(raw).hexdigest(),

@@ -94,8 +94,9 @@ class EpisodeLog:
 
 def check_pinned_files(protocol: Protocol) -> None:
     """The policy, CRT and detector on disk are the ones the protocol pins."""
-    pinned = [("policy", protocol.policy_path, protocol.policy_sha256, directory_sha256),
-              ("crt.model", protocol.model, protocol.model_sha256, file_sha256)]
+    pinned = [("policy", protocol.policy_path, protocol.policy_sha256, directory_sha256)]
+    if protocol.model is not None:
+        pinned.append(("crt.model", protocol.model, protocol.model_sha256, file_sha256))
     if protocol.gated:
         pinned.append(("crt.detector", protocol.detector, protocol.detector_sha256, file_sha256))
     for what, path, wanted, digest in pinned:
@@ -116,7 +117,8 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
     episode_log = EpisodeLog(out / LOG, protocol)
     conditions = protocol.conditions()
     plan = GraphPlan(
-        zenoh_port=zenoh_port, corruption_seed=protocol.corruption_seed, needs_crt=True, model=protocol.model,
+        zenoh_port=zenoh_port, corruption_seed=protocol.corruption_seed, needs_crt=protocol.model is not None,
+        model=protocol.model,
         gate="always", detector=protocol.detector, threshold=protocol.threshold, crt_threads=crt_threads,
         policy_path=protocol.policy_path, bin_dir=bin_dir, logs=out / "logs",
     )

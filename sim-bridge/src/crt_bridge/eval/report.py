@@ -34,7 +34,8 @@ def summarize(conditions: list[str], episodes: list[dict]) -> list[dict]:
         k, n = sum(outcomes.values()), len(outcomes)
         low, high = wilson(k, n)
         row = {"name": name, "k": k, "n": n, "success_rate": k / n if n else None, "wilson95": [low, high],
-               "ratio_to_clean": (k / n) / clean_rate if n and clean_rate else None}
+               "ratio_to_clean": (k / n) / clean_rate if n and clean_rate else None,
+               "per_task": _per_task(outcomes)}
         if "+crt" in name:
             against = _base(name)
             test = paired(by_condition.get(against, {}), outcomes)
@@ -42,6 +43,29 @@ def summarize(conditions: list[str], episodes: list[dict]) -> list[dict]:
                          "mcnemar_p": test.p, "significant": test.p < ALPHA}
         out.append(row)
     return out
+
+
+def _per_task(outcomes: dict[tuple[str, int], bool]) -> dict[str, list[int]]:
+    """task -> [k, n], tasks sorted."""
+    tasks: dict[str, list[int]] = {}
+    for (task, _), success in sorted(outcomes.items()):
+        tally = tasks.setdefault(task, [0, 0])
+        tally[0] += int(success)
+        tally[1] += 1
+    return tasks
+
+
+def _per_task_lines(summary: list[dict]) -> list[str]:
+    """A task x condition table of k/n (results written before it was recorded have none)."""
+    if not summary or any("per_task" not in row for row in summary):
+        return []
+    tasks = sorted({task for row in summary for task in row["per_task"]})
+    lines = ["", "Per task (k/n):", "", "| task | " + " | ".join(row["name"] for row in summary) + " |",
+             "|---|" + "---:|" * len(summary)]
+    for task in tasks:
+        cells = [("{}/{}".format(*row["per_task"][task]) if task in row["per_task"] else "--") for row in summary]
+        lines.append(f"| {task.removeprefix('metaworld/')} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _percent(rate: float | None) -> str:
@@ -79,6 +103,7 @@ def markdown(results: dict) -> str:
               f"{results['timeouts']} lockstep timeouts in {results['episodes']} episodes. Episodes/min: one "
               "condition's episodes over their wall time (simulation, bus, restoration and policy; this "
               "machine's 2 cores)."]
+    lines += _per_task_lines(results["summary"])
     return "\n".join(lines) + "\n"
 
 

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from crt_bridge.eval.paper import CONDITIONS
+from crt_bridge.eval.table import PAPER_CORRUPTIONS as TABLE_COLUMNS
 
 # The paper's five, at the paper's parameters (Table I's columns).
-PAPER_CORRUPTIONS = tuple(condition for condition in CONDITIONS if condition != "clean")
+PAPER_CORRUPTIONS = tuple(spec for spec, _ in TABLE_COLUMNS)
 COPY = "corrupted.npy"
 RECORD = "corrupted.json"
 
