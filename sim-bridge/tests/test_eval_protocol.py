@@ -54,7 +54,11 @@ def test_every_shipped_protocol_draws_distinct_scenes_from_its_own_seed_range(pa
 
 
 def test_the_test_and_dev_protocols_share_no_scene():
-    plans = {load(p).purpose: {(e.task, e.scene) for e in load(p).episodes()} for p in PROTOCOLS}
+    # Every protocol of each purpose, not the last one read: their scenes pooled per purpose.
+    plans: dict[str, set] = {}
+    for path in PROTOCOLS:
+        protocol = load(path)
+        plans.setdefault(protocol.purpose, set()).update((e.task, e.scene) for e in protocol.episodes())
     assert set(plans) == {"dev", "test"}
     assert not plans["dev"] & plans["test"]
 
