@@ -92,25 +92,6 @@ impl RestorationModel {
         };
         Ok(consume(restored, mask))
     }
-
-    /// [`Self::run_with`] copying the restored batch into `output` and, when the model has one
-    /// and `mask` is given, its mask.
-    pub fn run(
-        &mut self,
-        input: &[f32],
-        shape: (usize, usize, usize),
-        output: &mut Vec<f32>,
-        mask: Option<&mut Vec<f32>>,
-    ) -> Result<()> {
-        self.run_with(input, shape, |restored, predicted| {
-            output.clear();
-            output.extend_from_slice(restored);
-            if let (Some(predicted), Some(mask)) = (predicted, mask) {
-                mask.clear();
-                mask.extend_from_slice(predicted);
-            }
-        })
-    }
 }
 
 /// Checks inputs and outputs: (input name, size, output name, mask output name).

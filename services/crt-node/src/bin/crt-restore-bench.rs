@@ -67,8 +67,12 @@ fn main() -> Result<()> {
         args.warmup,
         args.iters,
         || {
-            bare.run(&batch, (args.cameras, h, w), &mut output, None)
-                .expect("bare run")
+            // The output copied out, as ONNX Runtime's Python `run` hands it back.
+            bare.run_with(&batch, (args.cameras, h, w), |restored, _| {
+                output.clear();
+                output.extend_from_slice(restored);
+            })
+            .expect("bare run")
         },
         || {
             let mut copy = frame.clone();
