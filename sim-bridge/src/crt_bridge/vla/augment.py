@@ -15,6 +15,7 @@ corruptions or seed is refused.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from dataclasses import dataclass
@@ -66,8 +67,6 @@ def corruption_of_episodes(frames: Frames, corruptions: tuple[str, ...]) -> dict
 def fingerprint(frames: Frames, corruptions: tuple[str, ...], seed: int) -> dict:
     """What a kept copy must match: the frames (shape, a digest of a strided sample of the pixels,
     episodes), the corruptions and the seed."""
-    import hashlib
-
     digest = hashlib.sha256()
     digest.update(np.ascontiguousarray(frames.images[:: max(1, len(frames.images) // 512)]).tobytes())
     digest.update(np.ascontiguousarray(frames.episodes).tobytes())
@@ -88,18 +87,20 @@ def corrupted_copy(frames: Frames, folder: Path, *, seed: int,
             raise StaleCopy(f"{folder / COPY} was made from other {', '.join(differ)}; delete it to make a new one")
         return np.load(folder / COPY, mmap_mode="r")
     folder.mkdir(parents=True, exist_ok=True)
-    copy = _make(frames, folder, seed=seed, corruptions=corruptions)
+    assigned = corruption_of_episodes(frames, corruptions)
+    copy = _make(frames, folder, seed=seed, assigned=assigned)
     partial = folder / (COPY + ".partial")
     with partial.open("wb") as handle:
         np.save(handle, copy)
     partial.rename(folder / COPY)
-    assigned = corruption_of_episodes(frames, corruptions)
     record["episodes_per_corruption"] = {c: sum(1 for v in assigned.values() if v == c) for c in corruptions}
     (folder / RECORD).write_text(json.dumps(record, indent=2) + "\n")  # last: its presence means done
     return np.load(folder / COPY, mmap_mode="r")
 
 
-def _make(frames: Frames, folder: Path, *, seed: int, corruptions: tuple[str, ...]) -> np.ndarray:
+def _make(frames: Frames, folder: Path, *, seed: int, assigned: dict[int, str]) -> np.ndarray:
+    """Each frame corrupted with ``assigned[its episode]``, one ``crt-corrupt --pairs`` run per
+    corruption."""
     from PIL import Image
 
     from crt_bridge.data.pairs import build_pairs
@@ -107,13 +108,11 @@ def _make(frames: Frames, folder: Path, *, seed: int, corruptions: tuple[str, ..
     work = folder / "work"
     shutil.rmtree(work, ignore_errors=True)
     steps = steps_within_episodes(frames.episodes)
-    assigned = corruption_of_episodes(frames, corruptions)
+    spec_of_frame = np.array([assigned[int(e)] for e in frames.episodes])
     height, width = frames.images.shape[2:]
     out = np.empty_like(frames.images)
-    for k, spec in enumerate(corruptions):
-        members = np.flatnonzero([assigned[int(e)] == spec for e in frames.episodes])
-        if not len(members):
-            continue
+    for k, spec in enumerate(dict.fromkeys(assigned.values())):
+        members = np.flatnonzero(spec_of_frame == spec)
         clean = work / f"clean-{k}"
         lines = []
         for index in members:

@@ -318,7 +318,7 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
         raise ValueError("no dataset given")
     roots = [path for source in sources
              for path in (finished_task_roots(source) if is_per_task_collection(source) else [source])]
-    if len(set(map(_resolved, roots))) != len(roots):
+    if len({path.resolve() for path in roots}) != len(roots):
         raise ValueError(f"a dataset is given twice: {[str(path) for path in roots]}")
     datasets = [_open_dataset(path) for path in roots]
     camera, key, size = _image_key(datasets, roots, camera)
@@ -356,10 +356,6 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
                           np.concatenate(parts[ACTION_KEY]).astype(np.float32),
                           np.concatenate(parts["episode_index"]), np.concatenate(parts["task_index"]),
                           instructions, camera, size, meta)
-
-
-def _resolved(path: Path) -> Path:
-    return path.resolve()
 
 
 def _open_dataset(root: Path):
