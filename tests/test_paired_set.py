@@ -123,3 +123,17 @@ def test_a_held_out_test_set_comes_from_the_test_seeds_and_says_so(tmp_path):
     assert crt_dataset(["metaworld", str(out), "--task", "reach-v3", "--seed", "1000", "--purpose", "test",
                         "--width", "32", "--every", "20"]) == 0
     assert json.loads((out / META).read_text())["purpose"] == "test"
+
+
+def test_a_held_out_dev_set_comes_from_the_dev_seeds_and_says_so(tmp_path):
+    from crt_bridge.data.clean_set import META
+    from crt_bridge.data.cli import main as crt_dataset
+
+    # Dev sets choose between trained models: neither a training nor a test seed makes one.
+    for seed in ("11", "1000"):
+        assert crt_dataset(["metaworld", str(tmp_path / seed), "--task", "reach-v3", "--seed", seed,
+                            "--purpose", "dev", "--width", "32"]) == 2
+    out = tmp_path / "dev-set"
+    assert crt_dataset(["metaworld", str(out), "--task", "reach-v3", "--seed", "500", "--purpose", "dev",
+                        "--width", "32", "--every", "20"]) == 0
+    assert json.loads((out / META).read_text())["purpose"] == "dev"

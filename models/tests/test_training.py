@@ -254,8 +254,9 @@ def test_identity_pairs_count_each_clean_frame_once(tmp_path, clean_link):
     assert config["train_pairs"] == 4 * 2 + 4  # 4 training episodes x 2 sets, + their 4 clean frames
 
 
-def test_crt_train_refuses_a_held_out_test_set(tiny_pairs, tmp_path):
-    """A paired set whose clean set says purpose "test" (crt-dataset --purpose test) never trains."""
+@pytest.mark.parametrize("purpose", ["dev", "test"])
+def test_crt_train_refuses_a_held_out_set(tiny_pairs, tmp_path, purpose):
+    """A paired set whose clean set says purpose "dev" or "test" (crt-dataset --purpose) never trains."""
     import shutil
 
     from crt_models.config import TrainError
@@ -265,7 +266,7 @@ def test_crt_train_refuses_a_held_out_test_set(tiny_pairs, tmp_path):
     meta_path = held_out / "clean" / "meta.json"
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     meta_path.unlink(missing_ok=True)  # a hard link into the clean set: replace it, do not edit through it
-    meta_path.write_text(json.dumps({**meta, "purpose": "test"}))
-    with pytest.raises(TrainError, match="held-out test set"):
+    meta_path.write_text(json.dumps({**meta, "purpose": purpose}))
+    with pytest.raises(TrainError, match=f"held-out {purpose} set"):
         train(["--preset", "tiny", *data_args([tiny_pairs[1], held_out]), "--out", str(tmp_path / "run"),
                "--amp", "none", "--quiet", "--epochs", "1"])

@@ -1,5 +1,6 @@
-"""Fixtures of the simulator tests: a fresh loopback port, processes that are always cleaned up, and
-a skip (with the reason) only where no headless GL backend can render at all."""
+"""Fixtures of the simulator tests: a fresh loopback port, processes that are always cleaned up, a
+skip (with the reason) only where no headless GL backend can render at all, and a tiny
+demonstration set for the training tests."""
 
 from __future__ import annotations
 
@@ -46,3 +47,28 @@ def console_script():
         return str(path)
 
     return locate
+
+
+@pytest.fixture
+def tiny_demos(tmp_path) -> Path:
+    """A LeRobotDataset of random 32² frames: two tasks (reach, push), three 6-step episodes each,
+    enough for crt-vla-train to split off a validation episode per task."""
+    import numpy as np
+
+    from crt_bridge.vla.collect import Episode
+    from crt_bridge.vla.dataset import write_lerobot
+
+    size, steps = 32, 6
+    rng = np.random.default_rng(0)
+
+    def episode(name: str) -> Episode:
+        images = [rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for _ in range(steps)]
+        return Episode(task=f"metaworld/{name}-v3", instruction=name, sigma=0.0, success=True,
+                       images={"corner2": images},
+                       states=[rng.normal(size=4).astype(np.float32) for _ in range(steps)],
+                       actions=[rng.uniform(-1, 1, size=4).astype(np.float32) for _ in range(steps)])
+
+    root = tmp_path / "demos"
+    write_lerobot(root, (episode(name) for name in ("reach", "push") for _ in range(3)),
+                  repo_id="crt/test-train", cameras=["corner2"], size=size)
+    return root

@@ -12,7 +12,6 @@ import datasets
 import numpy as np
 import pytest
 from PIL import Image
-from test_vla_multitask import tiny_dataset
 
 from crt_bridge.binaries import rust_binary
 from crt_bridge.vla import augment, train
@@ -87,9 +86,8 @@ def test_mixing_draws_from_seed_epoch_and_step_alone():
     assert clean.max() == 0  # the clean frames are never written
 
 
-def test_the_twin_trains_resumes_to_the_same_bytes_and_differs_from_the_clean_policy(tmp_path, capsys):
-    data = tmp_path / "demos"
-    tiny_dataset(data)
+def test_the_twin_trains_resumes_to_the_same_bytes_and_differs_from_the_clean_policy(tmp_path, tiny_demos, capsys):
+    data = tiny_demos
     common = [str(data), "--epochs", "2", "--batch-size", "8", "--threads", "1", "--channels", "8", "16", "16", "16",
               "--corrupt-share", "0.5", "--corruption-seed", "3"]
     assert train.main([*common, "--out", str(tmp_path / "twin")]) == 0

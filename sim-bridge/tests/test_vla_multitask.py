@@ -14,8 +14,6 @@ import torch
 
 from crt_bridge.bus.frames import build_frame
 from crt_bridge.vla import train
-from crt_bridge.vla.collect import Episode
-from crt_bridge.vla.dataset import write_lerobot
 from crt_bridge.vla.features import FeatureMappingError
 from crt_bridge.vla.pixel_mt_policy import (
     CrtPixelMtPolicy,
@@ -107,22 +105,8 @@ def test_lerobots_factory_finds_the_type_as_a_plugin():
     assert [type(step).__name__ for step in pre.steps][-1] == "NormalizerProcessorStep"
 
 
-def tiny_dataset(root, episodes_per_task: int = 3, steps: int = 6):
-    rng = np.random.default_rng(0)
-
-    def episode(task, instruction):
-        images = [rng.integers(0, 256, (SIZE, SIZE, 3), dtype=np.uint8) for _ in range(steps)]
-        return Episode(task=task, instruction=instruction, sigma=0.0, success=True, images={"corner2": images},
-                       states=[rng.normal(size=4).astype(np.float32) for _ in range(steps)],
-                       actions=[rng.uniform(-1, 1, size=4).astype(np.float32) for _ in range(steps)])
-
-    episodes = [episode(f"metaworld/{name}-v3", name) for name in ("reach", "push") for _ in range(episodes_per_task)]
-    write_lerobot(root, iter(episodes), repo_id="crt/test-train", cameras=["corner2"], size=SIZE)
-
-
-def test_train_from_a_lerobot_dataset_with_validation_and_resume(tmp_path, capsys):
-    data = tmp_path / "demos"
-    tiny_dataset(data)
+def test_train_from_a_lerobot_dataset_with_validation_and_resume(tmp_path, tiny_demos, capsys):
+    data = tiny_demos
     common = [str(data), "--epochs", "3", "--batch-size", "8", "--threads", "1", "--channels", "8", "16", "16", "16"]
     assert train.main([*common, "--out", str(tmp_path / "straight")]) == 0
     # Stopped by its time budget after epoch 1, then resumed: the same run.

@@ -125,19 +125,23 @@ class Data:
     val_set: PairedCrops | _CenterCrop
 
 
-def refuse_test_sets(roots: list[str]) -> None:
-    """A paired set whose clean set was recorded as a test set (``crt-dataset --purpose test``,
-    held-out scenes) is for crt-eval-restore only."""
+HELD_OUT_PURPOSES = ("dev", "test")
+
+
+def refuse_held_out_sets(roots: list[str]) -> None:
+    """A paired set whose clean set was recorded as a dev or test set (``crt-dataset --purpose dev|test``,
+    held-out scenes) is for crt-eval-restore only: a model trained on it could not be judged by it."""
     for root in roots:
         meta = Path(root) / "clean" / "meta.json"
-        if meta.is_file() and json.loads(meta.read_text()).get("purpose") == "test":
-            raise TrainError(f"{root} is a held-out test set (its clean set's meta.json says purpose \"test\"): "
-                             "crt-eval-restore reads it, crt-train never does")
+        purpose = json.loads(meta.read_text()).get("purpose") if meta.is_file() else None
+        if purpose in HELD_OUT_PURPOSES:
+            raise TrainError(f"{root} is a held-out {purpose} set (its clean set's meta.json says purpose "
+                             f"\"{purpose}\"): crt-eval-restore reads it, crt-train never does")
 
 
 def load_data(args: argparse.Namespace, tc: TrainConfig, gcfg, dcfg) -> Data:
     """Every paired set, split by episode (one rule: crt_models.data), labels across all."""
-    refuse_test_sets(args.data)
+    refuse_held_out_sets(args.data)
     train_pairs, val_pairs = read_split(args.data, 0.2, args.seed)
     labels = corruption_labels(train_pairs + val_pairs)
     if args.identity_pairs:

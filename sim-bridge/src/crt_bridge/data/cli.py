@@ -2,7 +2,8 @@
 
     crt-dataset metaworld OUT --task reach-v3 --task drawer-close-v3 --episodes 2 --width 128
     crt-dataset metaworld OUT --benchmark mt50 --episodes 1            # every MT50 task, paper's 480²
-    crt-dataset metaworld OUT --task reach-v3 --seed 1000 --purpose test  # held out: crt-train refuses it
+    crt-dataset metaworld OUT --task reach-v3 --seed 500 --purpose dev    # held out, for choosing models
+    crt-dataset metaworld OUT --task reach-v3 --seed 1000 --purpose test  # held out, the final score
     crt-dataset libero OUT --task 0 --episodes 2 --steps 120            # LIBERO-10, 360², both cameras
     crt-dataset pair OUT OUT-lines50 --corruption horizontal-lines:0.5 --seed 7
     crt-dataset gate-sets models/gate/metaworld.toml OUT                 # the detector's data (split file)
@@ -33,7 +34,7 @@ import sys
 from pathlib import Path
 
 from crt_bridge.data.pairs import build_pairs
-from crt_bridge.data.recorders import record_libero, record_metaworld
+from crt_bridge.data.recorders import PURPOSES, record_libero, record_metaworld
 from crt_bridge.data.synthetic import record_synthetic
 from crt_bridge.logs import setup_logging
 from crt_bridge.sim.render_styles import STYLES
@@ -54,9 +55,9 @@ def _parser() -> argparse.ArgumentParser:
     mw.add_argument("--render-style", default="fast", choices=sorted(STYLES),
                     help="render quality and light/camera jitter (crt_bridge.sim.render_styles)")
     mw.add_argument("--keep-failed", action="store_true", help="keep episodes the expert failed too")
-    mw.add_argument("--purpose", choices=("train", "test"), default="train",
-                    help="test: a held-out set from the test seeds (1000-1999), for crt-eval-restore; crt-train "
-                         "refuses it")
+    mw.add_argument("--purpose", choices=PURPOSES, default="train",
+                    help="dev / test: a held-out set from the dev seeds (500-999: choosing between trained models) "
+                         "or the test seeds (1000-1999: the final score), for crt-eval-restore; crt-train refuses both")
     lib = sub.add_parser("libero", help="clean frames of LIBERO-10 scenes under a scripted workspace sweep")
     lib.add_argument("out", type=Path)
     lib.add_argument("--task", action="append", type=int, default=[], help="LIBERO-10 task index (default: all 10)")

@@ -17,7 +17,7 @@ import numpy as np
 
 from crt_bridge.data.clean_set import CleanSetWriter, Episode, set_meta
 from crt_bridge.sim import episode_rng
-from crt_bridge.sim.seeds import TEST_SEEDS, refuse_test_seed
+from crt_bridge.sim.seeds import DEV_SEEDS, TEST_SEEDS, refuse_test_seed
 
 log = logging.getLogger("crt-dataset")
 
@@ -41,18 +41,22 @@ def expert_episode(sim, expert, episode: int, max_steps: int, every: int = 1) ->
     return Episode(sim.task, sim.instruction, episode, images, success, info, states)
 
 
-PURPOSES = ("train", "test")
+PURPOSES = ("train", "dev", "test")
 
 
 def check_purpose(purpose: str, seed: int, who: str) -> dict:
-    """A clean set is for training (any seed but the test ones) or is a held-out test set (test
-    seeds only, marked so that crt-train refuses it); returns what its meta.json records."""
+    """A clean set is for training (any seed but the test ones), or is held out: a dev set (dev
+    seeds only, for choosing between trained models) or a test set (test seeds only, for the once-only
+    final score). Held-out sets are marked so that crt-train refuses them; returns what its
+    meta.json records."""
     if purpose not in PURPOSES:
         raise ValueError(f"{who}: purpose {purpose!r} is not one of {', '.join(PURPOSES)}")
     if purpose == "train":
         refuse_test_seed(seed, who)
-    elif seed not in TEST_SEEDS:
-        raise ValueError(f"{who}: a test set is drawn from the test seeds ({TEST_SEEDS.start}-{TEST_SEEDS.stop - 1}), "
+        return {"purpose": purpose}
+    seeds = DEV_SEEDS if purpose == "dev" else TEST_SEEDS
+    if seed not in seeds:
+        raise ValueError(f"{who}: a {purpose} set is drawn from the {purpose} seeds ({seeds.start}-{seeds.stop - 1}), "
                          f"not {seed}")
     return {"purpose": purpose}
 
