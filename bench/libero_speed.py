@@ -3,19 +3,23 @@
     nice -n 19 .venv/bin/python bench/libero_speed.py --sizes 128 360 --rounds 5 --steps 20 \\
         --out bench/results/libero-speed-2026-12-16.md
 
-Three simulators of task 0 live side by side, both cameras (agentview + wrist) at each size:
+Four simulators of task 0 live side by side, both cameras (agentview + wrist) at each size:
 
 - ``before``: ``LiberoSim(stock_env=True)``, the env as it was built until now (robosuite's hard
   reset on every episode, every observable, robosuite's render settings and 640x480 buffer);
 - ``after``: the lean env, ``render_quality="default"`` (the same frames as ``before``);
-- ``after-fast``: the lean env, ``render_quality="fast"`` (no multisampling, shadows, reflections).
+- ``fast-full-meshes``: the lean env, ``render_quality="fast"`` with the original visual meshes
+  (no multisampling, shadows, reflections);
+- ``after-fast``: the lean env, ``render_quality="fast"``: that, and visual meshes of at most 4 000
+  triangles (``crt_bridge.sim.lean_meshes``).
 
 Each round resets all three to the same init state and steps them through the same seeded random
 actions, in an order that rotates from round to round, so a change of the machine's load touches
 every variant alike; steps/s and reset seconds are the medians over the rounds. Each round also
 checks that the three state vectors and success flags are equal step by step (the physics is the
 same) and measures the PSNR of each camera's frames: ``after`` against ``before`` (identical frames
-give inf) and ``after-fast`` against ``after``.
+give inf), ``fast-full-meshes`` and ``after-fast`` against ``after``, and ``after-fast`` against
+``fast-full-meshes`` (what the simplified meshes alone change).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ import numpy as np
 VARIANTS = {
     "before": {"stock_env": True, "render_quality": "default"},
     "after": {"render_quality": "default"},
+    "fast-full-meshes": {"render_quality": "fast", "lean_meshes": False},
     "after-fast": {"render_quality": "fast"},
 }
 CAMERAS = ("agentview", "wrist")
@@ -75,7 +80,9 @@ def measure_size(size: int, rounds: int, steps: int, seed: int) -> dict:
     sims = {name: LiberoSim("0", seed=seed, width=size, height=size, **kw) for name, kw in VARIANTS.items()}
     names = list(sims)
     timings = {name: {"reset_s": [], "steps_per_s": []} for name in names}
-    psnrs: dict[str, list[dict]] = {"after vs before": [], "after-fast vs after": []}
+    compared = (("after", "before"), ("fast-full-meshes", "after"), ("after-fast", "after"),
+                ("after-fast", "fast-full-meshes"))
+    psnrs: dict[str, list[dict]] = {f"{a} vs {b}": [] for a, b in compared}
     load = [os.getloadavg()[0]]
     try:
         for round_ in range(rounds):
@@ -91,8 +98,8 @@ def measure_size(size: int, rounds: int, steps: int, seed: int) -> dict:
             for name in names:
                 for key in ("reset_s", "steps_per_s"):
                     timings[name][key].append(runs[name][key])
-            psnrs["after vs before"].append(frame_psnr(runs["after"], runs["before"]))
-            psnrs["after-fast vs after"].append(frame_psnr(runs["after-fast"], runs["after"]))
+            for a, b in compared:
+                psnrs[f"{a} vs {b}"].append(frame_psnr(runs[a], runs[b]))
             load.append(os.getloadavg()[0])
     finally:
         for sim in sims.values():
@@ -129,7 +136,7 @@ def markdown(results: list[dict], args: argparse.Namespace, command: str) -> str
         for pair, per_round in result["psnr"].items():
             cells = [statistics.fmean(r[camera] for r in per_round) for camera in CAMERAS]
             lines.append(f"| {result['size']}² | {pair} | " + " | ".join(f"{c:.2f}" for c in cells) + " |")
-    lines += ["", "States and success flags: equal step by step across the three variants in every round "
+    lines += ["", "States and success flags: equal step by step across the four variants in every round "
               "(checked by the script; it stops otherwise)."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
@@ -144,7 +151,9 @@ def main() -> int:
     args = parser.parse_args()
     if args.rounds < 1 or args.steps < 1:
         parser.error("--rounds and --steps must be at least 1")
-    command = "nice -n 19 .venv/bin/python " + " ".join(["bench/libero_speed.py", *sys.argv[1:]])
+    niceness = os.nice(0)  # what this run was started with, not what the docstring suggests
+    command = (f"nice -n {niceness} " if niceness else "") + " ".join([".venv/bin/python bench/libero_speed.py",
+                                                                      *sys.argv[1:]])
     results = [measure_size(size, args.rounds, args.steps, args.seed) for size in args.sizes]
     text = markdown(results, args, command)
     print(text, end="")

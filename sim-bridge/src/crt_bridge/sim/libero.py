@@ -48,6 +48,7 @@ import numpy as np
 
 from crt_bridge.sim import Observation
 from crt_bridge.sim.gl import configure_gl
+from crt_bridge.sim.lean_meshes import LeanMeshes
 from crt_bridge.sim.render_styles import STYLE_SALT, StyleJitter, style_named
 
 configure_gl()  # before anything imports mujoco
@@ -117,16 +118,21 @@ def make_env(bddl: str, cameras: list[str], width: int, height: int, *, stock: b
     return env
 
 
-def visual_settings(width: int, height: int, quality: str):
+def visual_settings(width: int, height: int, quality: str, *, lean_meshes: bool = True):
     """An XML processor for robosuite (``set_xml_processor``): the model it compiles at every hard
-    reset gets an offscreen buffer of the camera size and, in ``"fast"``, no multisampling.
+    reset gets an offscreen buffer of the camera size and, in ``"fast"``, no multisampling and
+    visual meshes of at most 4 000 triangles (:mod:`crt_bridge.sim.lean_meshes`).
 
     MuJoCo's render context reads both from the model when it is made, and the hard reset makes a
     new one each episode; set in the XML, they cost nothing, where remaking the context after the
     reset re-uploads the scene's ~190 MB of textures (~1 s). Only ``<visual>`` is touched."""
     import xml.etree.ElementTree as ET
 
+    lean = LeanMeshes() if quality == "fast" and lean_meshes else None
+
     def process(xml: str) -> str:
+        if lean is not None:
+            xml = lean(xml)
         root = ET.fromstring(xml)
         visual = root.find("visual")
         if visual is None:
@@ -187,10 +193,13 @@ class LiberoSim:
         render_style: str | None = None,
         suite: str = SUITE,
         privileged_state: bool = False,
+        lean_meshes: bool = True,
     ):
         """``suite``: another LIBERO suite's scenes (``libero_90``: the corruption detector's data).
         ``cameras``: None for both, ``[]`` for none (physics only). ``privileged_state``: the state
-        goes on with the task's privileged scene (:mod:`crt_bridge.sim.libero_scene`)."""
+        goes on with the task's privileged scene (:mod:`crt_bridge.sim.libero_scene`).
+        ``lean_meshes=False``: ``"fast"`` without its simplified visual meshes (the benchmark's
+        control)."""
         suite_name = suite
         suite = load_suite(suite_name)
         try:
@@ -231,7 +240,7 @@ class LiberoSim:
         self._buffer = None if stock_env else (width, height)
         self._env = make_env(bddl, [CAMERAS[camera] for camera in self.cameras], width, height, stock=stock_env)
         if not stock_env and self.cameras:
-            self._env.env.set_xml_processor(visual_settings(width, height, render_quality))
+            self._env.env.set_xml_processor(visual_settings(width, height, render_quality, lean_meshes=lean_meshes))
         self._steps = 0
         self.init_state_index: int | None = None
         self._scene_layout = None
