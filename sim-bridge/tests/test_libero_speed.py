@@ -1,5 +1,6 @@
 """The lean LIBERO env against robosuite's stock one: same states, flags and (default) frames; the
-render quality is honoured; cameras nobody asked for are not rendered (sim-bridge/README.md)."""
+render quality is honoured (fast: simplified visual meshes, the collision meshes as they are);
+cameras nobody asked for are not rendered (sim-bridge/README.md)."""
 
 from __future__ import annotations
 
@@ -49,11 +50,19 @@ def render_settings(sim) -> dict:
     import mujoco
 
     context = sim._env.env.sim._render_context_offscreen
+    model = sim._env.env.sim.model._model
+    faces = {0: {}, 1: {}}  # per geom group (0: collision, 1: visual): mesh name -> triangles
+    for geom in range(model.ngeom):
+        if model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_MESH and model.geom_group[geom] in faces:
+            mesh = model.geom_dataid[geom]
+            faces[int(model.geom_group[geom])][mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_MESH, mesh)] = int(
+                model.mesh_facenum[mesh])
     return {
         "shadow": int(context.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW]),
         "reflection": int(context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION]),
         "samples": context.con.offSamples,
         "buffer": (context.con.offWidth, context.con.offHeight),
+        "mesh_faces": faces,
     }
 
 
@@ -77,14 +86,25 @@ def test_default_quality_draws_exactly_the_stock_frames(gl):
 
 def test_fast_quality_turns_off_shadows_reflections_and_multisampling(gl):
     runs = trajectories()
-    assert runs["fast"]["render"] == {"shadow": 0, "reflection": 0, "samples": 0, "buffer": (SIZE, SIZE)}
-    # "default" keeps robosuite's settings; only the buffer around the viewport is cut to size.
+    settings = {k: v for k, v in runs["fast"]["render"].items() if k != "mesh_faces"}
+    assert settings == {"shadow": 0, "reflection": 0, "samples": 0, "buffer": (SIZE, SIZE)}
+    # "default" keeps robosuite's settings and meshes; only the buffer around the viewport is cut to size.
     assert runs["default"]["render"] == dict(runs["stock"]["render"], buffer=(SIZE, SIZE))
     assert runs["stock"]["render"]["samples"] > 0 and runs["stock"]["render"]["shadow"] == 1
     # And the frames show it: antialiasing off changes edges, not the scene.
     fast, default = runs["fast"]["obs"][0].images["agentview"], runs["default"]["obs"][0].images["agentview"]
     assert not np.array_equal(fast, default)
     assert np.abs(fast.astype(int) - default.astype(int)).mean() < 10
+
+
+def test_fast_quality_draws_simplified_visual_meshes_and_the_physics_meshes_as_they_are(gl):
+    fast, default = (trajectories()[name]["render"]["mesh_faces"] for name in ("fast", "default"))
+    assert fast[0] == default[0]  # what collides is never touched (and the states agree: above)
+    assert fast[1].keys() == default[1].keys()
+    simplified = [mesh for mesh in fast[1] if fast[1][mesh] < default[1][mesh]]
+    assert "basket_1_basket_vis" in simplified and fast[1]["basket_1_basket_vis"] <= 8000
+    assert sum(fast[1].values()) < 0.5 * sum(default[1].values())
+    assert all(fast[1][mesh] == default[1][mesh] for mesh in fast[1] if default[1][mesh] <= 4000)
 
 
 def test_cameras_not_asked_for_are_not_rendered(gl, monkeypatch):
