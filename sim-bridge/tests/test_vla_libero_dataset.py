@@ -276,3 +276,13 @@ def test_training_reads_a_per_task_folder_as_one_data_set(tmp_path):
     assert config["input_features"]["observation.state"]["shape"] == [8]
     assert config["output_features"]["action"]["shape"] == [7]
     assert "observation.images.wrist" in config["input_features"]
+
+
+def test_a_libero_collection_records_its_renderer_so_another_one_cannot_resume_it():
+    from crt_bridge.sim import lean_meshes
+    from crt_bridge.vla.collect import RECIPES, renderer_settings
+
+    assert renderer_settings(RECIPES["libero_10"]) == {
+        "render_quality": "fast",
+        "visual_meshes": {"max_faces": lean_meshes.DEFAULT_MAX_FACES, "algorithm": lean_meshes.ALGORITHM}}
+    assert renderer_settings(RECIPES["metaworld"]) == {}  # one fixed renderer: nothing to tell apart

@@ -171,9 +171,8 @@ def simplify(mesh: Mesh, max_faces: int) -> Mesh:
     welded = keys[:, :3]
     faces = index.reshape(-1, 3)
     # Triangles of no area (a sphere's poles, a scan's slivers) only mislead the collapse.
-    corner_points = welded[faces]
-    area = np.linalg.norm(np.cross(corner_points[:, 1] - corner_points[:, 0], corner_points[:, 2] - corner_points[:, 0]),
-                          axis=1)
+    a, b, c = (welded[faces[:, k]] for k in range(3))
+    area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
     keep = area > 1e-12
     faces = faces[keep]
     corner = {"normals": mesh.normals[keep]}

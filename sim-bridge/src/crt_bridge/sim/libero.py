@@ -32,8 +32,9 @@ works the same, since only ``benchmark.get_benchmark_dict``, ``get_libero_path``
 - Render quality (``render_quality``): ``"default"`` draws exactly today's frames (robosuite's
   settings: 4x multisampling, shadows, reflections); ``"fast"`` turns those three off (what
   Meta-World renders with) and draws the visual meshes simplified
-  (:mod:`crt_bridge.sim.lean_meshes`), 3x the steps/s of ``"default"``. The frames differ (antialiasing), so a model trained on one should be
-  fed that one; sim-bridge/README.md has the PSNR between them and the speed of each.
+  (:mod:`crt_bridge.sim.lean_meshes`), 3x the steps/s of ``"default"``. The frames differ
+  (antialiasing, the meshes' fine geometry), so a model trained on one should be fed that one;
+  sim-bridge/README.md has the PSNR between them and the speed of each.
 - Render style (``render_style``, :mod:`crt_bridge.sim.render_styles`, for the corruption
   detector's data): its quality, and its light and camera jitter drawn per episode; styles that
   supersample are refused (robosuite renders its observations at the camera size).

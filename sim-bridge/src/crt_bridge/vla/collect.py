@@ -305,6 +305,19 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def renderer_settings(recipe: Recipe) -> dict:
+    """What draws a LIBERO collection's frames (its render quality and, in ``fast``, the version of
+    the simplified meshes), so that resuming it under another renderer is refused, not mixed in.
+    Meta-World renders with one fixed setting: nothing to record."""
+    quality = recipe.simulator_options.get("render_quality")
+    if quality is None:
+        return {}
+    from crt_bridge.sim import lean_meshes
+
+    lean = {"visual_meshes": {"max_faces": lean_meshes.DEFAULT_MAX_FACES, "algorithm": lean_meshes.ALGORITHM}}
+    return {"render_quality": quality} | (lean if quality == "fast" else {})
+
+
 def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, cameras: list[str], max_steps: int,
                     argv: list[str]) -> int:
     """``--format lerobot``: one dataset of every task's episodes, or (``--per-task``) one per task."""
@@ -313,6 +326,7 @@ def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, came
                 "scene_seeds": scene_seeds(args.seed, args.episodes, recipe.scene_of), "size": args.size,
                 "cameras": cameras, "noise": args.noise, "max_steps": max_steps,
                 "episodes_per_task": args.episodes, "keep_failed": args.keep_failed, "argv": argv}
+    settings |= renderer_settings(recipe)
 
     def episodes_of(task: str):
         return task_episodes(task, recipe, episodes=args.episodes, seed=args.seed, size=args.size, cameras=cameras,
