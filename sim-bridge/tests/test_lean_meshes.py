@@ -3,7 +3,6 @@ copy keeps the shape and is cached, and the physics of a model is the same with 
 
 import xml.etree.ElementTree as ET
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -57,6 +56,11 @@ def mesh_files(xml: str) -> dict[str, str]:
 
 
 def test_only_the_visual_mesh_is_replaced_and_the_physics_is_the_same(tmp_path):
+    from crt_bridge.sim.gl import configure_gl
+
+    configure_gl()  # mujoco reads MUJOCO_GL at its first import: never at this module's collection
+    import mujoco
+
     source = tmp_path / "ball.msh"
     assert sphere_soup(source) == 3600
     xml = model_xml(source)

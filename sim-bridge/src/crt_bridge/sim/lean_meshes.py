@@ -23,6 +23,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from crt_bridge.sim.gl import configure_gl
+
 # Bump when the simplification changes, so that old copies are not reused.
 ALGORITHM = 4
 DEFAULT_MAX_FACES = 4000
@@ -133,6 +135,7 @@ class Mesh(NamedTuple):
 
 def _asset_mesh(file: str, scale: str) -> Mesh:
     """The mesh as MuJoCo reads it (any format it reads), scaled, in the asset's own frame."""
+    configure_gl()  # mujoco's first import fixes its GL backend for the process (crt_bridge.sim.gl)
     import mujoco
 
     spec = (f'<mujoco><asset><mesh name="m" file="{file}" scale="{scale}"/></asset>'
