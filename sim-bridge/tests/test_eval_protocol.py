@@ -53,6 +53,22 @@ def test_every_shipped_protocol_draws_distinct_scenes_from_its_own_seed_range(pa
     assert load(path).episodes() == episodes
 
 
+def test_a_protocol_can_run_another_protocols_scenes(tmp_path):
+    """By default each protocol draws its own scenes (seeded by its name); ``scene_draw`` names
+    another protocol whose draw to reuse, so two policies or CRTs pair by scene across runs."""
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir(), (tmp_path / "c").mkdir()
+    first = load(write(tmp_path / "a", name="first"))
+    other = load(write(tmp_path / "b", name="second"))
+    assert [e.scene for e in other.episodes()] != [e.scene for e in first.episodes()]
+    path = write(tmp_path / "c", name="second")
+    path.write_text(path.read_text().replace('scene_seeds = [500]', 'scene_seeds = [500]\nscene_draw = "first"'))
+    reused = load(path)
+    assert reused.name == "second" and reused.episodes() == first.episodes()
+    path.write_text(path.read_text().replace('scene_draw = "first"', "scene_draw = 3"))
+    with pytest.raises(ProtocolError, match="scene_draw must be another protocol's name"):
+        load(path)
+
+
 def test_the_test_and_dev_protocols_share_no_scene():
     # Every protocol of each purpose, not the last one read: their scenes pooled per purpose.
     plans: dict[str, set] = {}

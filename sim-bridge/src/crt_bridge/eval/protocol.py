@@ -5,7 +5,9 @@ distinct scenes per task, one step cap for every condition, the conditions, and 
 CRT it is meant for with their SHA-256 (a node running anything else is refused). Its scenes are
 drawn **without replacement** from its seeds: scene ``(seed, variation)`` is variation
 ``variation`` of ``MT1(task, seed)``; the protocol takes the first ``episodes_per_task`` of a
-permutation of all its (seed, variation) pairs that is fixed by the protocol's name and the task.
+permutation of all its (seed, variation) pairs that is fixed by the protocol's name and the task
+(or by ``scene_draw``: another protocol's name, to run that protocol's very scenes with another
+policy or CRT, so that the two runs pair by scene).
 A ``test`` protocol's seeds must lie in the test range, a ``dev`` one's in the dev range
 (:mod:`crt_bridge.sim.seeds`).
 
@@ -14,6 +16,7 @@ A ``test`` protocol's seeds must lie in the test range, a ``dev`` one's in the d
     benchmark = "metaworld"
     tasks = ["button-press-topdown-v3", "handle-press-v3"]
     scene_seeds = [500]
+    scene_draw = "metaworld-pixel-dev"    # optional; default: this protocol's name
     episodes_per_task = 20
     max_steps = 150
     size = 120
@@ -89,6 +92,7 @@ class Protocol:
     threshold: float
     source: dict = field(repr=False)  # the file as parsed, for results.json
     sha256: str = ""  # of the file's bytes
+    scene_draw: str = ""  # whose permutation of the scenes (default: the name)
 
     def conditions(self) -> list[Condition]:
         """The paper's twelve (clean, clean+crt, each corruption without and with the CRT), then,
@@ -105,7 +109,7 @@ class Protocol:
         planned = []
         for t_index, task in enumerate(self.tasks):
             pool = [Scene(seed, v) for seed in self.scene_seeds for v in range(VARIATIONS_PER_SEED)]
-            random.Random(f"{self.name}/{task}").shuffle(pool)
+            random.Random(f"{self.scene_draw or self.name}/{task}").shuffle(pool)
             for e in range(self.episodes_per_task):
                 planned.append(PlannedEpisode(task, t_index * self.episodes_per_task + e, pool[e]))
         return planned
@@ -160,6 +164,9 @@ def load(path: str | Path) -> Protocol:
             raise ProtocolError(f"{path}: corruptions and gated = true need a [crt] table (a protocol without "
                                 "one runs the clean condition alone)")
         crt, corruptions, model, model_sha256 = {}, [], None, None
+    scene_draw = data.get("scene_draw", "")
+    if not isinstance(scene_draw, str):
+        raise ProtocolError(f"{path}: scene_draw must be another protocol's name (a string), not {scene_draw!r}")
     detector = crt.get("detector")
     if gated and not detector:
         raise ProtocolError(f"{path}: gated = true needs crt.detector and crt.detector_sha256")
@@ -173,4 +180,5 @@ def load(path: str | Path) -> Protocol:
         detector=REPO / detector if detector else None,
         detector_sha256=crt.get("detector_sha256") if detector else None,
         threshold=float(crt.get("threshold", 0.5)), source=data, sha256=hashlib.sha256(raw).hexdigest(),
+        scene_draw=scene_draw,
     )
