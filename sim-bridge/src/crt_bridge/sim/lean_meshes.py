@@ -4,8 +4,9 @@ On this machine the renderer is a software rasterizer (Mesa's llvmpipe), and a L
 draws ~400k triangles per camera: the scanned objects (a basket of 66k, sauce bottles of 15-29k)
 and the room are most of a step's time, and at 128² a camera cannot tell 66k triangles from 4k.
 :class:`LeanMeshes` is an XML processor that points every mesh drawn only for the eye (no
-collision, no mass) at a simplified copy of it with at most ``max_faces`` triangles; the meshes
-the physics reads are never touched, so the same actions give the same states.
+collision, no mass) at a simplified copy of it with about ``max_faces`` triangles (a mesh that
+will not go under twice that is drawn as it is); the meshes the physics reads are never touched,
+so the same actions give the same states.
 
 A simplified copy is made once per (mesh file, scale, cap) and kept in a cache folder as MuJoCo's
 binary ``.msh``: vertices in the asset's own frame (the compiler re-centres them as it does the
@@ -44,7 +45,7 @@ class LeanMeshes:
             raise ValueError(f"max_faces must be at least 4, got {max_faces}")
         self.max_faces = max_faces
         self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-        # (file, scale) -> the simplified copy's path, or None where the mesh is small enough.
+        # (file, scale) -> the simplified copy's path, or None where the original is drawn.
         self._copies: dict[tuple[str, str], Path | None] = {}
 
     def __call__(self, xml: str) -> str:
@@ -78,10 +79,10 @@ class LeanMeshes:
         digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
         tag = hashlib.sha256(f"{digest} {scale} {self.max_faces} {ALGORITHM}".encode()).hexdigest()[:16]
         path = self.cache_dir / f"{source.stem}-{tag}.msh"
-        small = self.cache_dir / f"{source.stem}-{tag}.small"
+        kept = self.cache_dir / f"{source.stem}-{tag}.original"  # marker: draw this mesh as it is
         if path.is_file():
             return path
-        if small.is_file():
+        if kept.is_file():
             return None
         mesh = _asset_mesh(file, scale)
         self.cache_dir.mkdir(parents=True, exist_ok=True)
@@ -89,7 +90,7 @@ class LeanMeshes:
         if lean is None or len(lean.faces) > 2 * self.max_faces:
             # Small already, or it will not simplify (boundaries everywhere, as a room's walls
             # are): the original is drawn.
-            small.touch()
+            kept.touch()
             return None
         partial = path.with_suffix(f".{os.getpid()}.part")  # another process may be making it too
         write_msh(partial, lean)
