@@ -10,7 +10,7 @@ Four simulators of task 0 live side by side, both cameras (agentview + wrist) at
 - ``after``: the lean env, ``render_quality="default"`` (the same frames as ``before``);
 - ``fast-full-meshes``: the lean env, ``render_quality="fast"`` with the original visual meshes
   (no multisampling, shadows, reflections);
-- ``after-fast``: the lean env, ``render_quality="fast"``: that, and visual meshes of at most 4 000
+- ``after-fast``: the lean env, ``render_quality="fast"``: that, and visual meshes simplified to about 4 000
   triangles (``crt_bridge.sim.lean_meshes``).
 
 Each round resets all three to the same init state and steps them through the same seeded random

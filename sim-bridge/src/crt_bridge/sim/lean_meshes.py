@@ -50,9 +50,14 @@ class LeanMeshes:
 
     def __call__(self, xml: str) -> str:
         root = ET.fromstring(xml)
+        return ET.tostring(root, encoding="unicode") if self.apply(root) else xml
+
+    def apply(self, root: ET.Element) -> bool:
+        """Rewrites the model ``root`` in place (for a processor that edits the tree anyway);
+        returns whether any mesh was replaced."""
         asset = root.find("asset")
         if asset is None:
-            return xml
+            return False
         visual_only = _visual_only_meshes(root)
         changed = False
         for mesh in asset.iter("mesh"):
@@ -66,7 +71,7 @@ class LeanMeshes:
                 mesh.set("file", str(copy))
                 mesh.attrib.pop("scale", None)  # the copy's vertices are already scaled
                 changed = True
-        return ET.tostring(root, encoding="unicode") if changed else xml
+        return changed
 
     def _copy(self, file: str, scale: str) -> Path | None:
         key = (file, scale)
@@ -125,8 +130,9 @@ def _resolve(file: str, root: ET.Element) -> str:
 
 
 class Mesh(NamedTuple):
-    """A triangle mesh with what is drawn at each corner: vertices (n, 3), faces (m, 3) and, per
-    corner, normals (m, 3, 3) and texture coordinates (m, 3, 2) or None."""
+    """A triangle mesh: vertices (n, 3), faces (m, 3), normals and texture coordinates (or None).
+    As read (:func:`_asset_mesh`) those two are per corner, (m, 3, 3) and (m, 3, 2); after
+    :func:`simplify`, and as :func:`write_msh` takes them, per vertex, (n, 3) and (n, 2)."""
 
     vertices: np.ndarray
     faces: np.ndarray

@@ -123,7 +123,7 @@ def make_env(bddl: str, cameras: list[str], width: int, height: int, *, stock: b
 def visual_settings(width: int, height: int, quality: str, *, lean_meshes: bool = True):
     """An XML processor for robosuite (``set_xml_processor``): the model it compiles at every hard
     reset gets an offscreen buffer of the camera size and, in ``"fast"``, no multisampling and
-    visual meshes of at most 4 000 triangles (:mod:`crt_bridge.sim.lean_meshes`).
+    visual meshes simplified to about 4 000 triangles (:mod:`crt_bridge.sim.lean_meshes`).
 
     MuJoCo's render context reads both from the model when it is made, and the hard reset makes a
     new one each episode; set in the XML, they cost nothing, where remaking the context after the
@@ -133,9 +133,9 @@ def visual_settings(width: int, height: int, quality: str, *, lean_meshes: bool 
     lean = LeanMeshes() if quality == "fast" and lean_meshes else None
 
     def process(xml: str) -> str:
-        if lean is not None:
-            xml = lean(xml)
         root = ET.fromstring(xml)
+        if lean is not None:
+            lean.apply(root)
         visual = root.find("visual")
         if visual is None:
             visual = ET.SubElement(root, "visual")
