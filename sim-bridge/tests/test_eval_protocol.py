@@ -69,6 +69,16 @@ def test_a_protocol_can_run_another_protocols_scenes(tmp_path):
         load(path)
 
 
+def test_a_protocol_names_where_the_camera_stands(tmp_path):
+    assert load(write(tmp_path)).camera_placement == "metaworld"  # the XML's pose, when the key is absent
+    path = write(tmp_path)
+    path.write_text(path.read_text().replace("size = 64", 'size = 64\ncamera_placement = "lerobot"'))
+    assert load(path).camera_placement == "lerobot"
+    path.write_text(path.read_text().replace('"lerobot"', '"nearer"'))
+    with pytest.raises(ProtocolError, match="camera_placement must be one of metaworld, lerobot"):
+        load(path)
+
+
 def test_the_test_and_dev_protocols_share_no_scene():
     # Every protocol of each purpose, not the last one read: their scenes pooled per purpose.
     plans: dict[str, set] = {}

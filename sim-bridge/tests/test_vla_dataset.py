@@ -146,3 +146,26 @@ def test_the_collector_writes_the_experts_episodes_with_their_instructions(gl, t
     # The label is the expert's clean action, in Meta-World's range.
     actions = np.stack([dataset[i]["action"].numpy() for i in range(16)])
     assert np.all(np.abs(actions) <= 1.0) and np.abs(actions).max() > 0
+
+
+def test_a_collection_records_where_the_camera_stood_and_refuses_to_mix_views(gl, tmp_path, capsys):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "near"
+    common = [str(root), "--format", "lerobot", "--per-task", "--task", "reach-v3", "--episodes", "1", "--size", "32",
+              "--max-steps", "3", "--seed", "7", "--keep-failed", "--repo-id", REPO_ID]
+    assert collect.main([*common, "--camera-placement", "lerobot"]) == 0
+    assert json.loads((root / "collect.json").read_text())["settings"]["camera_placement"] == "lerobot"
+    near = LeRobotDataset(REPO_ID, root=root / "tasks" / "metaworld__reach-v3")
+    stock = tmp_path / "stock"
+    assert collect.main([str(stock), *common[1:]]) == 0
+    assert json.loads((stock / "collect.json").read_text())["settings"]["camera_placement"] == "metaworld"
+    far = LeRobotDataset(REPO_ID, root=stock / "tasks" / "metaworld__reach-v3")
+    key = "observation.images.corner2"
+    assert not np.array_equal(near[0][key].numpy(), far[0][key].numpy())
+    capsys.readouterr()
+    # Resuming the near collection with the stock view (the default) is refused, not mixed in.
+    assert collect.main(common) == 2
+    assert "camera_placement" in capsys.readouterr().err
+    assert collect.main([str(tmp_path / "x"), "--format", "npz", "--task", "reach-v3",
+                         "--camera-placement", "lerobot"]) == 2

@@ -55,6 +55,8 @@ def _parser() -> argparse.ArgumentParser:
     mw.add_argument("--render-style", default="fast", choices=sorted(STYLES),
                     help="render quality and light/camera jitter (crt_bridge.sim.render_styles)")
     mw.add_argument("--keep-failed", action="store_true", help="keep episodes the expert failed too")
+    mw.add_argument("--camera-placement", default="metaworld", choices=("metaworld", "lerobot"),
+                    help="the XML's camera poses, or LeRobot's Meta-World corner2 (nearer the table)")
     mw.add_argument("--purpose", choices=PURPOSES, default="train",
                     help="dev / test: a held-out set from the dev seeds (500-999: choosing between trained models) "
                          "or the test seeds (1000-1999: the final score), for crt-eval-restore; crt-train refuses both")
@@ -119,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             writer = record_metaworld(args.out, resolve_tasks(args.task, args.benchmark), **common,
                                       max_steps=args.max_steps, max_attempts=args.max_attempts,
                                       render_style=args.render_style, keep_failed=args.keep_failed,
-                                      purpose=args.purpose)
+                                      purpose=args.purpose, camera_placement=args.camera_placement)
         else:
             writer = record_libero(args.out, args.task or list(range(10)), **common, steps=args.steps)
         print(json.dumps({"episodes": writer.kept, "images": writer.images, "out": str(args.out)}))

@@ -76,6 +76,7 @@ def record_metaworld(
     render_style: str = "fast",
     keep_failed: bool = False,
     purpose: str = "train",
+    camera_placement: str = "metaworld",
 ) -> CleanSetWriter:
     """``keep_failed``: keep episodes the expert failed too (their frames are as clean; the
     detector's data wants every scene, and some MT50 experts rarely succeed). ``purpose``: see
@@ -87,12 +88,12 @@ def record_metaworld(
     expert = MetaWorldExpert()
     source = "metaworld.policies scripted expert, " + ("every episode" if keep_failed else "successful episodes only")
     meta = set_meta("metaworld", source, tasks, width, height, cameras or ["corner2"], seed, every)
-    writer = CleanSetWriter(out, meta | marked | {"render_style": render_style})
+    writer = CleanSetWriter(out, meta | marked | {"render_style": render_style, "camera_placement": camera_placement})
     episode_id = 0
     try:
         for task in tasks:
             sim = MetaWorldSim(task.removeprefix("metaworld/"), seed=seed, width=width, height=height, cameras=cameras,
-                               render_style=render_style)
+                               render_style=render_style, camera_placement=camera_placement)
             try:
                 kept = 0
                 attempts = 0

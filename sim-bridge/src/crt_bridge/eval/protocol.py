@@ -21,6 +21,7 @@ A ``test`` protocol's seeds must lie in the test range, a ``dev`` one's in the d
     max_steps = 150
     size = 120
     camera = "corner2"
+    camera_placement = "lerobot"          # optional; default "metaworld" (crt_bridge.sim.metaworld)
     corruption_seed = 0
     corruptions = ["centered-square", "gaussian-noise:0.2", ...]   # default: the paper's five
     gated = true                          # also every +crt condition through crt-node's detect gate
@@ -93,6 +94,7 @@ class Protocol:
     source: dict = field(repr=False)  # the file as parsed, for results.json
     sha256: str = ""  # of the file's bytes
     scene_draw: str = ""  # whose permutation of the scenes (default: the name)
+    camera_placement: str = "metaworld"  # where the camera stands (crt_bridge.sim.metaworld.CAMERA_PLACEMENTS)
 
     def conditions(self) -> list[Condition]:
         """The paper's twelve (clean, clean+crt, each corruption without and with the CRT), then,
@@ -167,6 +169,12 @@ def load(path: str | Path) -> Protocol:
     scene_draw = data.get("scene_draw", "")
     if not isinstance(scene_draw, str):
         raise ProtocolError(f"{path}: scene_draw must be another protocol's name (a string), not {scene_draw!r}")
+    from crt_bridge.sim.metaworld import CAMERA_PLACEMENTS
+
+    camera_placement = data.get("camera_placement", "metaworld")
+    if camera_placement not in CAMERA_PLACEMENTS:
+        raise ProtocolError(f"{path}: camera_placement must be one of {', '.join(CAMERA_PLACEMENTS)}, not "
+                            f"{camera_placement!r}")
     detector = crt.get("detector")
     if gated and not detector:
         raise ProtocolError(f"{path}: gated = true needs crt.detector and crt.detector_sha256")
@@ -180,5 +188,5 @@ def load(path: str | Path) -> Protocol:
         detector=REPO / detector if detector else None,
         detector_sha256=crt.get("detector_sha256") if detector else None,
         threshold=float(crt.get("threshold", 0.5)), source=data, sha256=hashlib.sha256(raw).hexdigest(),
-        scene_draw=scene_draw,
+        scene_draw=scene_draw, camera_placement=camera_placement,
     )

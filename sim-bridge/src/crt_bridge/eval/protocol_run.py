@@ -165,7 +165,8 @@ def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frame
     def bridge_for(task: str) -> Bridge:
         if task not in sims:
             sims[task] = make_simulator(task, seed=protocol.scene_seeds[0], width=protocol.size,
-                                        height=protocol.size, cameras=[protocol.camera])
+                                        height=protocol.size, cameras=[protocol.camera],
+                                        camera_placement=protocol.camera_placement)
         return Bridge(sims[task], frames, actions, protocol.scene_seeds[0], bridge_config)
 
     try:

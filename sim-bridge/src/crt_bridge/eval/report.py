@@ -74,13 +74,18 @@ def _percent(rate: float | None) -> str:
 
 def markdown(results: dict) -> str:
     """table.md of a protocol run's results.json."""
+
+    def placement_note(placement: str) -> str:  # the XML's own camera pose goes unsaid, as before the key
+        return "" if placement == "metaworld" else f" ({placement} camera placement)"
+
     protocol = results["protocol"]
     lines = [
         f"# {protocol['name']} ({protocol['purpose']} protocol)",
         "",
         f"Tasks: {', '.join(protocol['tasks'])}; {protocol['episodes_per_task']} distinct scenes per task "
         f"(scene seeds {protocol['scene_seeds']}); step cap {protocol['max_steps']} in every condition; "
-        f"{protocol['size']}² `{protocol.get('camera', 'corner2')}`. Protocol sha256 "
+        f"{protocol['size']}² `{protocol.get('camera', 'corner2')}`"
+        f"{placement_note(protocol.get('camera_placement', 'metaworld'))}. Protocol sha256 "
         f"`{results['protocol_sha256'][:16]}`, git `{results['git_revision']}`.",
         "",
         "| condition | k/n | SR % | 95 % CI | SR / SR(clean) | vs unrestored: gained / lost | McNemar p "

@@ -66,6 +66,7 @@ def make_simulator(
     cameras: list[str] | None = None,
     render_quality: str | None = None,
     privileged_state: bool = False,
+    camera_placement: str | None = None,
 ) -> Simulator:
     """Builds the simulator of ``task``: ``metaworld/<env-name>`` or ``libero_10/<index>``.
 
@@ -73,7 +74,9 @@ def make_simulator(
     the frames the shipped LIBERO models were trained on) or ``"fast"``; Meta-World renders with
     the fast settings only, so it takes ``"fast"`` or None. ``privileged_state``: LIBERO's state
     goes on with the task's privileged scene (what its scripted expert reads,
-    :mod:`crt_bridge.sim.libero_scene`); Meta-World's state is its full observation already."""
+    :mod:`crt_bridge.sim.libero_scene`); Meta-World's state is its full observation already.
+    ``camera_placement`` (Meta-World only; None: the XML's poses): one of
+    :data:`~crt_bridge.sim.metaworld.CAMERA_PLACEMENTS`, e.g. ``"lerobot"``, LeRobot's corner2."""
     if render_quality not in (None, *RENDER_QUALITIES):
         raise ValueError(f"unknown render quality {render_quality!r}; expected one of: {', '.join(RENDER_QUALITIES)}")
     benchmark, _, name = task.partition("/")
@@ -84,8 +87,11 @@ def make_simulator(
             raise ValueError("Meta-World renders with the fast settings only (--render-quality fast)")
         if privileged_state:
             raise ValueError("Meta-World's state is its full observation already: --privileged-state is for LIBERO")
-        return MetaWorldSim(name, seed=seed, width=width, height=height, cameras=cameras)
+        placement = {} if camera_placement is None else {"camera_placement": camera_placement}
+        return MetaWorldSim(name, seed=seed, width=width, height=height, cameras=cameras, **placement)
     if benchmark == "libero_10":
+        if camera_placement is not None:
+            raise ValueError("a camera placement is Meta-World's: LIBERO's cameras stand where robosuite puts them")
         from crt_bridge.sim.libero import LiberoSim
 
         quality = {} if render_quality is None else {"render_quality": render_quality}

@@ -33,6 +33,13 @@ from crt_bridge.sim.render_styles import (
 configure_gl()  # before anything imports mujoco
 
 DEFAULT_CAMERA = "corner2"
+# Where the cameras stand. ``metaworld``: the XML's own poses. ``lerobot``: LeRobot's Meta-World
+# env (``lerobot.envs.metaworld``, the one SmolVLA's MT50 numbers come from) moves corner2 to
+# (0.75, 0.075, 0.7), nearer the table, orientation unchanged.
+CAMERA_PLACEMENTS: dict[str, dict[str, tuple[float, float, float]]] = {
+    "metaworld": {},
+    "lerobot": {"corner2": (0.75, 0.075, 0.7)},
+}
 
 
 def _all_envs() -> dict:
@@ -103,6 +110,7 @@ class MetaWorldSim:
         cameras: list[str] | None = None,
         max_steps: int | None = None,
         render_style: str = DEFAULT_STYLE,
+        camera_placement: str = "metaworld",
     ):
         envs = _all_envs()
         if name not in envs:
@@ -124,6 +132,11 @@ class MetaWorldSim:
         unknown = [camera for camera in self.cameras if camera not in available]
         if unknown:
             raise ValueError(f"unknown camera(s) {unknown} for {name}; available: {', '.join(available)}")
+        if camera_placement not in CAMERA_PLACEMENTS:
+            raise ValueError(f"unknown camera placement {camera_placement!r}; known: {', '.join(CAMERA_PLACEMENTS)}")
+        self.camera_placement = camera_placement
+        for camera, position in CAMERA_PLACEMENTS[camera_placement].items():
+            self._env.model.cam_pos[self._env.model.camera(camera).id] = position  # before the jitter's snapshot
         self.render_style = style_named(render_style)
         self._renderer = FastRenderer(self._env.model, self._env.data, width, height, self.render_style)
         self._jitter = StyleJitter(self._env.model, self.render_style, list(self.cameras))

@@ -40,6 +40,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--render-quality", choices=RENDER_QUALITIES,
                    help="LIBERO: default (robosuite's settings, what the shipped LIBERO models saw) or fast "
                         "(no multisampling, shadows, reflections); Meta-World is always fast")  # fmt: skip
+    p.add_argument("--camera-placement", choices=["metaworld", "lerobot"],
+                   help="Meta-World: the XML's camera poses (default) or LeRobot's Meta-World env's corner2, nearer "
+                        "the table (what SmolVLA's MT50 numbers saw)")  # fmt: skip
     p.add_argument("--privileged-state", action="store_true",
                    help="LIBERO: the frame's state goes on, after its 9 proprio floats, with the task's privileged "
                         "scene (object, fixture and region poses, fixture joints) that crt-expert reads; policies "
@@ -96,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 sim = make_simulator(task, seed=args.seed, width=width, height=height, cameras=args.camera,
                                      render_quality=args.render_quality,
-                                     privileged_state=args.privileged_state)  # fmt: skip
+                                     privileged_state=args.privileged_state,
+                                     camera_placement=args.camera_placement)  # fmt: skip
             except ValueError as err:
                 print(f"crt-sim: {err}", file=sys.stderr)
                 return 2

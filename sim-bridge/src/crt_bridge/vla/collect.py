@@ -214,11 +214,12 @@ def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str,
 
 
 def task_episodes(task: str, recipe: Recipe, *, episodes: int, seed: int, size: int, cameras: list[str],
-                  noise: list[float], max_steps: int):
+                  noise: list[float], max_steps: int, simulator_options: dict | None = None):
     """``--format lerobot``: yields one task's expert episodes, each on its own scene, each with its
     own noise generator (seeded by the scene), so an episode does not depend on the ones before."""
     act = recipe.make_expert()
-    sim = make_simulator(task, seed=seed, width=size, height=size, cameras=cameras, **recipe.simulator_options)
+    options = recipe.simulator_options if simulator_options is None else simulator_options
+    sim = make_simulator(task, seed=seed, width=size, height=size, cameras=cameras, **options)
     try:
         for episode in range(episodes):
             scene = recipe.scene_of(seed, episode)
@@ -247,6 +248,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3],
                    help="per-episode std of the executed-action noise, cycled (LIBERO: the arm's 6 floats)")
     p.add_argument("--max-steps", type=int, help="per episode; default 200 (Meta-World) or 520 (LIBERO)")
+    p.add_argument("--camera-placement", choices=["metaworld", "lerobot"],
+                   help="lerobot, Meta-World: the XML's camera poses (default) or LeRobot's corner2, nearer the table "
+                   "(crt_bridge.sim.metaworld.CAMERA_PLACEMENTS); recorded in collect.json")
     p.add_argument("--keep-failed", action="store_true",
                    help="lerobot: keep failed expert episodes (default: drop them, counted in collect.json)")
     p.add_argument("--per-task", action="store_true",
@@ -272,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--format npz is crt_pixel's, Meta-World only; LIBERO collects with --format lerobot")
         if args.per_task and args.format != "lerobot":
             raise ValueError("--per-task is --format lerobot's")
+        if args.camera_placement is not None and (args.format != "lerobot" or benchmark != "metaworld"):
+            raise ValueError("--camera-placement is for Meta-World's --format lerobot collections")
         recipe = RECIPES[benchmark]
         if args.format == "lerobot":
             refuse_test_scenes(recipe, args.seed, args.episodes)
@@ -327,10 +333,14 @@ def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, came
                 "cameras": cameras, "noise": args.noise, "max_steps": max_steps,
                 "episodes_per_task": args.episodes, "keep_failed": args.keep_failed, "argv": argv}
     settings |= renderer_settings(recipe)
+    options = dict(recipe.simulator_options)
+    if benchmark == "metaworld":
+        # Recorded, so that resuming under another view is refused rather than mixed in.
+        settings["camera_placement"] = options["camera_placement"] = args.camera_placement or "metaworld"
 
     def episodes_of(task: str):
         return task_episodes(task, recipe, episodes=args.episodes, seed=args.seed, size=args.size, cameras=cameras,
-                             noise=args.noise, max_steps=max_steps)
+                             noise=args.noise, max_steps=max_steps, simulator_options=options)
 
     common = {"repo_id": repo_id, "cameras": cameras, "size": args.size, "benchmark": benchmark,
               "keep_failed": args.keep_failed, "progress": print}
