@@ -163,6 +163,9 @@ def test_a_collection_records_where_the_camera_stood_and_refuses_to_mix_views(gl
     far = LeRobotDataset(REPO_ID, root=stock / "tasks" / "metaworld__reach-v3")
     key = "observation.images.corner2"
     assert not np.array_equal(near[0][key].numpy(), far[0][key].numpy())
+    assert load_training_arrays([root]).meta["camera_placement"] == "lerobot"
+    with pytest.raises(ValueError, match="mix Meta-World camera placements"):
+        load_training_arrays([root, stock])  # one policy, one view
     capsys.readouterr()
     # Resuming the near collection with the stock view (the default) is refused, not mixed in.
     assert collect.main(common) == 2

@@ -320,6 +320,11 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
              for path in (finished_task_roots(source) if is_per_task_collection(source) else [source])]
     if len({path.resolve() for path in roots}) != len(roots):
         raise ValueError(f"a dataset is given twice: {[str(path) for path in roots]}")
+    collects = [_read_json(source / PROVENANCE) for source in sources]
+    placements = {camera_placement_of(collect) for collect in collects} - {None}
+    if len(placements) > 1:
+        raise ValueError(f"{[str(s) for s in sources]} mix Meta-World camera placements {sorted(placements)}: one "
+                         "policy learns one view")
     datasets = [_open_dataset(path) for path in roots]
     camera, key, size = _image_key(datasets, roots, camera)
     widths = {(d.meta.features[STATE_KEY]["shape"][0], d.meta.features[ACTION_KEY]["shape"][0]) for d in datasets}
@@ -342,12 +347,13 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
         parts["task_index"].append(ours[columns["task_index"].astype(np.int64)])
         start += len(dataset.hf_dataset)
         episode_offset += dataset.meta.total_episodes
-    collects = [_read_json(source / PROVENANCE) for source in sources]
     for collect in filter(None, collects):
         collect.pop("episode_log", None)
     meta = {"root": str(sources[0]) if len(sources) == 1 else [str(source) for source in sources],
             "repo_id": datasets[0].repo_id, "frames": n, "episodes": episode_offset, "camera": camera,
             "size": size, "collect": collects[0] if len(sources) == 1 else collects}
+    if placements:
+        meta["camera_placement"] = placements.pop()
     if len(roots) > 1:
         meta["datasets"] = [{"root": str(path), "frames": len(dataset.hf_dataset),
                              "episodes": dataset.meta.total_episodes} for path, dataset in zip(roots, datasets,
@@ -356,6 +362,17 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
                           np.concatenate(parts[ACTION_KEY]).astype(np.float32),
                           np.concatenate(parts["episode_index"]), np.concatenate(parts["task_index"]),
                           instructions, camera, size, meta)
+
+
+def camera_placement_of(collect: dict | None) -> str | None:
+    """Where a Meta-World collection's camera stood (``collect.json``; collections from before the
+    setting was recorded used the XML's pose, ``metaworld``); None for LIBERO or no record."""
+    if not collect:
+        return None
+    settings = collect.get("settings", collect)  # a per-task collection nests its settings
+    if settings.get("benchmark", "metaworld") != "metaworld":
+        return None
+    return settings.get("camera_placement", "metaworld")
 
 
 def _open_dataset(root: Path):
