@@ -2,6 +2,8 @@
 # Dev-scene check of one crt_pixel_mt snapshot (issue #14): each task x 10 scenes of dev seed 500,
 # clean frames, 200-step cap.
 #   scripts/mt-dev.sh RUN EPOCH [TASK...]
+# CAMERA_PLACEMENT=lerobot in the environment stands the camera where the run's demonstrations had it
+# (crt-vla-collect --camera-placement).
 # RUN is a training folder under runs/vla/ (its epochs/EPOCH snapshot is checked); the tasks default
 # to the twelve of runs/vla/mt12-policy: the ten of the first run, then coffee-pull and
 # coffee-push. Results in runs/vla/RUN-dev/EPOCH/.
@@ -22,5 +24,5 @@ done
 out="runs/vla/$run-dev"
 mkdir -p "$out"
 nice -n 5 .venv/bin/crt-eval "${tasks[@]}" --seed 500 --episodes 10 --conditions clean --max-steps 200 --size 120 \
-  --policy.path "runs/vla/$run/epochs/$epoch" --label crt_pixel_mt --out "$out/$epoch" \
+  --camera-placement "${CAMERA_PLACEMENT:-metaworld}" --policy.path "runs/vla/$run/epochs/$epoch" --label crt_pixel_mt --out "$out/$epoch" \
   --no-progress > "$out/$epoch.log" 2>&1

@@ -80,14 +80,12 @@ def test_a_protocol_names_where_the_camera_stands(tmp_path):
 
 
 def test_a_policy_is_run_only_with_the_camera_where_its_demonstrations_had_it():
-    import dataclasses
-
     from crt_bridge.eval.protocol_run import EvalError, check_policy_view
 
     protocol = load(REPO / "eval" / "protocols" / "metaworld-mt10-dev.toml")  # its policy saw the XML's pose
-    check_policy_view(protocol)
+    check_policy_view(protocol.policy_path, protocol.camera_placement)
     with pytest.raises(EvalError, match="learned from frames with the 'metaworld' camera placement"):
-        check_policy_view(dataclasses.replace(protocol, camera_placement="lerobot"))
+        check_policy_view(protocol.policy_path, "lerobot")
 
 
 def test_the_test_and_dev_protocols_share_no_scene():

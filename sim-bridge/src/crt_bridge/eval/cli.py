@@ -87,6 +87,9 @@ def parser() -> argparse.ArgumentParser:
                    help="a crt-eval output folder run with --gate detect: its +crt rates become the table's gated row")
     p.add_argument("--size", type=int, default=128, help="camera side in pixels (the CRT's and the policy's)")
     p.add_argument("--camera", action="append")
+    p.add_argument("--camera-placement", choices=["metaworld", "lerobot"],
+                   help="Meta-World: the XML's camera poses (default) or LeRobot's corner2, nearer the table; the "
+                   "policy's demonstrations must have had the same")
     p.add_argument("--max-steps", type=int, help="cap per episode (default: the task's limit)")
     p.add_argument("--action-timeout-s", type=float, default=10.0)
     p.add_argument("--out", type=Path, default=Path("runs/eval"))
@@ -153,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
         conditions = select_conditions(args)
         if args.episodes < 1:
             raise EvalError("--episodes must be at least 1")
+        from crt_bridge.eval.protocol_run import check_policy_view
+
+        check_policy_view(Path(args.policy_path), args.camera_placement or "metaworld")
     except (ValueError, EvalError) as err:
         print(f"crt-eval: {err}", file=sys.stderr)
         return 2
@@ -215,7 +221,8 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
     )
     results = {"command": " ".join(["crt-eval", *(argv if argv is not None else sys.argv[1:])]),
                "tasks": tasks, "episodes_per_task": args.episodes, "seed": args.seed,
-               "corruption_seed": args.corruption_seed, "size": args.size, "policy": str(args.policy_path),
+               "corruption_seed": args.corruption_seed, "size": args.size,
+               "camera_placement": args.camera_placement or "metaworld", "policy": str(args.policy_path),
                "model": str(model), "gate": args.gate, "detector": str(detector) if args.gate == "detect" else None,
                "started_unix_ns": now_unix_ns(), "conditions": []}
     done: dict[str, dict] = {}
@@ -240,7 +247,8 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
             bar.set_postfix_str(f"{condition.name} SR {success_rate(finished):.0f}%")
 
         episodes = Episodes(tasks=tasks, per_task=args.episodes, seed=args.seed, size=args.size, cameras=args.camera,
-                            bridge=BridgeConfig(action_timeout_s=args.action_timeout_s, max_steps=args.max_steps))
+                            bridge=BridgeConfig(action_timeout_s=args.action_timeout_s, max_steps=args.max_steps),
+                            camera_placement=args.camera_placement)
         runner = ConditionRunner(frames, actions, episodes, on_episode, RestorerTally(session))
         for condition in conditions:
             if condition.name in done:

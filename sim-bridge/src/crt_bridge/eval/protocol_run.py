@@ -108,14 +108,14 @@ def check_pinned_files(protocol: Protocol) -> None:
                             "another file (write a new protocol for a new model; never edit a test protocol)")
 
 
-def check_policy_view(protocol: Protocol) -> None:
+def check_policy_view(policy_path: Path, camera_placement: str) -> None:
     """A policy trained here (its ``training.json`` beside the weights or in ``provenance/``) is run
     with its camera where its demonstrations' camera stood: a pixel policy shown another view fails
     for that reason alone, which the table would wrongly blame on nothing. Policies without that
     record (a hub checkpoint) are not checked."""
     from crt_bridge.vla.dataset import camera_placement_of
 
-    for candidate in (protocol.policy_path / "training.json", protocol.policy_path / "provenance" / "training.json"):
+    for candidate in (policy_path / "training.json", policy_path / "provenance" / "training.json"):
         if candidate.is_file():
             data = json.loads(candidate.read_text()).get("data", {})
             break
@@ -126,16 +126,17 @@ def check_policy_view(protocol: Protocol) -> None:
         collects = data.get("collect")
         placements = {camera_placement_of(c) for c in (collects if isinstance(collects, list) else [collects])}
         placement = next(iter(placements - {None}), None)
-    if placement is not None and placement != protocol.camera_placement:
-        raise EvalError(f"{protocol.policy_path} learned from frames with the {placement!r} camera placement; this "
-                        f"protocol places the camera {protocol.camera_placement!r} (its camera_placement key)")
+    if placement is not None and placement != camera_placement:
+        raise EvalError(f"{policy_path} learned from frames with the {placement!r} camera placement; this run "
+                        f"places the camera {camera_placement!r} (a protocol's camera_placement, crt-eval's "
+                        "--camera-placement)")
 
 
 def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str | None, crt_threads: int,
                  action_timeout_s: float, on_episode: Callable[[str, int], None] = lambda name, n: None) -> dict:
     """Runs every episode of every condition not yet in the log; returns results.json's content."""
     check_pinned_files(protocol)
-    check_policy_view(protocol)
+    check_policy_view(protocol.policy_path, protocol.camera_placement)
     revision = git_revision()  # of the code that runs: taken once, before anything runs
     out.mkdir(parents=True, exist_ok=True)
     episode_log = EpisodeLog(out / LOG, protocol)

@@ -77,6 +77,7 @@ class Episodes:
     size: int
     cameras: list[str] | None
     bridge: BridgeConfig
+    camera_placement: str | None = None  # Meta-World's (crt_bridge.sim.metaworld.CAMERA_PLACEMENTS); None: the XML's
 
 
 class ConditionRunner:
@@ -96,7 +97,7 @@ class ConditionRunner:
         plan = self.episodes
         if task not in self._sims:
             self._sims[task] = make_simulator(task, seed=plan.seed, width=plan.size, height=plan.size,
-                                              cameras=plan.cameras)
+                                              cameras=plan.cameras, camera_placement=plan.camera_placement)
         return Bridge(self._sims[task], self.frames, self.actions, plan.seed, plan.bridge)
 
     def warm_up(self) -> None:
