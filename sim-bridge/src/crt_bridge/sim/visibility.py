@@ -134,11 +134,12 @@ def task_sight(task: str, *, seed: int, scenes: int, size: int = 120, camera: st
     spans, marker = [], task in FREE_MARKER_TASKS
     try:
         for episode in range(scenes):
-            obs = sim.reset(episode)
-            framed["object"].append(in_frame(*pixel(env._get_pos_objects()[:3]), size))
+            obs = sim.reset(episode)  # a variation drawn from (seed, episode): two episodes may share one
+            obj = env._get_pos_objects()[:3]  # the task's object of interest (a puck, a handle, a button)
+            framed["object"].append(in_frame(*pixel(obj), size))
             framed["goal"].append(in_frame(*pixel(env._target_pos), size))
-            scale.append(pixels_per_cm(env.model, env.data, camera, env._get_pos_objects()[:3], size))
-            start["object"].append(hidden(env._get_pos_objects()[:3]))
+            scale.append(pixels_per_cm(env.model, env.data, camera, obj, size))
+            start["object"].append(hidden(obj))
             start["goal"].append(hidden(env._target_pos))
             start["gripper"].append(hidden(env.tcp_center))
             if marker:
