@@ -3,7 +3,7 @@
 # clean frames, 200-step cap.
 #   scripts/mt-dev.sh RUN EPOCH [TASK...]
 # CAMERA_PLACEMENT=lerobot in the environment stands the camera where the run's demonstrations had it
-# (crt-vla-collect --camera-placement).
+# (crt-vla-collect --camera-placement). CRT_ZENOH_PORT=N (crt-eval's) runs it beside another check.
 # RUN is a training folder under runs/vla/ (its epochs/EPOCH snapshot is checked); the tasks default
 # to the twelve of runs/vla/mt12-policy: the ten of the first run, then coffee-pull and
 # coffee-push. Results in runs/vla/RUN-dev/EPOCH/.
