@@ -88,6 +88,18 @@ def test_a_policy_is_run_only_with_the_camera_where_its_demonstrations_had_it():
         check_policy_view(protocol.policy_path, "lerobot")
 
 
+def test_a_training_snapshot_is_checked_against_its_runs_record(tmp_path):
+    from crt_bridge.eval.protocol_run import EvalError, check_policy_view
+
+    snapshot = tmp_path / "run" / "epochs" / "004"
+    snapshot.mkdir(parents=True)
+    (tmp_path / "run" / "training.json").write_text(json.dumps({"data": {"camera_placement": "lerobot"}}))
+    check_policy_view(snapshot, "lerobot")
+    with pytest.raises(EvalError, match="'lerobot' camera placement"):
+        check_policy_view(snapshot, "metaworld")
+    check_policy_view(tmp_path / "elsewhere", "metaworld")  # no record (a hub policy): nothing to check
+
+
 def test_the_test_and_dev_protocols_share_no_scene():
     # Every protocol of each purpose, not the last one read: their scenes pooled per purpose.
     plans: dict[str, set] = {}

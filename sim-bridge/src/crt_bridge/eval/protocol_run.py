@@ -109,13 +109,17 @@ def check_pinned_files(protocol: Protocol) -> None:
 
 
 def check_policy_view(policy_path: Path, camera_placement: str) -> None:
-    """A policy trained here (its ``training.json`` beside the weights or in ``provenance/``) is run
-    with its camera where its demonstrations' camera stood: a pixel policy shown another view fails
-    for that reason alone, which the table would wrongly blame on nothing. Policies without that
-    record (a hub checkpoint) are not checked."""
+    """A policy trained here is run with its camera where its demonstrations' camera stood: a
+    pixel policy shown another view fails for that reason alone, which the table would wrongly
+    blame on nothing. The record is its ``training.json``: beside the weights, in a shipped
+    checkpoint's ``provenance/``, or for a snapshot (``RUN/epochs/NNN``) in its run's folder.
+    Policies without one (a hub checkpoint) are not checked."""
     from crt_bridge.vla.dataset import camera_placement_of
 
-    for candidate in (policy_path / "training.json", policy_path / "provenance" / "training.json"):
+    candidates = [policy_path / "training.json", policy_path / "provenance" / "training.json"]
+    if policy_path.parent.name == "epochs":
+        candidates.append(policy_path.parent.parent / "training.json")
+    for candidate in candidates:
         if candidate.is_file():
             data = json.loads(candidate.read_text()).get("data", {})
             break
