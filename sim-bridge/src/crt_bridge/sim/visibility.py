@@ -37,6 +37,11 @@ SQUARE_SIDE = 0.3
 FREE_MARKER_TASKS = ("reach-v3", "pick-place-v3", "reach-wall-v3", "pick-place-wall-v3")
 
 
+def _focal_px(model, camera: str, size: int) -> float:
+    """The pinhole focal length in pixels of a ``size``² frame (MuJoCo's ``fovy`` is vertical)."""
+    return (size / 2) / np.tan(np.deg2rad(model.cam_fovy[model.camera(camera).id]) / 2)
+
+
 def project(model, data, camera: str, point, size: int, flipped: bool) -> tuple[float, float]:
     """Pixel ``(u, v)`` (column, row; origin top-left) of a world point in a ``size``² frame of
     ``camera``; ``flipped`` turns it 180° as the published ``corner*`` frames are."""
@@ -45,7 +50,7 @@ def project(model, data, camera: str, point, size: int, flipped: bool) -> tuple[
     x, y, z = rotation.T @ (np.asarray(point, dtype=np.float64) - cam.xpos)
     if z >= 0:
         raise ValueError(f"point {list(point)} is behind camera {camera!r}")
-    focal = (size / 2) / np.tan(np.deg2rad(model.cam_fovy[model.camera(camera).id]) / 2)
+    focal = _focal_px(model, camera, size)
     u, v = size / 2 + focal * x / -z, size / 2 - focal * y / -z  # MuJoCo cameras look down -z, y up
     if flipped:
         u, v = size - u, size - v
@@ -56,8 +61,7 @@ def pixels_per_cm(model, data, camera: str, point, size: int) -> float:
     """How many pixels 1 cm spans, facing the camera, at a world point's depth in a ``size``² frame."""
     cam = data.cam(camera)
     depth = -(cam.xmat.reshape(3, 3).T @ (np.asarray(point, dtype=np.float64) - cam.xpos))[2]
-    focal = (size / 2) / np.tan(np.deg2rad(model.cam_fovy[model.camera(camera).id]) / 2)
-    return float(focal * 0.01 / depth)
+    return float(_focal_px(model, camera, size) * 0.01 / depth)
 
 
 def in_frame(u: float, v: float, size: int) -> bool:
