@@ -37,6 +37,7 @@ from crt_bridge.data.pairs import build_pairs
 from crt_bridge.data.recorders import PURPOSES, record_libero, record_metaworld
 from crt_bridge.data.synthetic import record_synthetic
 from crt_bridge.logs import setup_logging
+from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
 from crt_bridge.sim.render_styles import STYLES
 
 log = logging.getLogger("crt-dataset")
@@ -55,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
     mw.add_argument("--render-style", default="fast", choices=sorted(STYLES),
                     help="render quality and light/camera jitter (crt_bridge.sim.render_styles)")
     mw.add_argument("--keep-failed", action="store_true", help="keep episodes the expert failed too")
-    mw.add_argument("--camera-placement", default="metaworld", choices=("metaworld", "lerobot"),
+    mw.add_argument("--camera-placement", default=DEFAULT_PLACEMENT, choices=sorted(CAMERA_PLACEMENTS),
                     help="the XML's camera poses, or LeRobot's Meta-World corner2 (nearer the table)")
     mw.add_argument("--purpose", choices=PURPOSES, default="train",
                     help="dev / test: a held-out set from the dev seeds (500-999: choosing between trained models) "

@@ -47,6 +47,7 @@ from crt_bridge.logs import setup_logging
 from crt_bridge.restore.restorer import DEFAULT_THRESHOLD, detect_threshold
 from crt_bridge.sim import resolve_tasks
 from crt_bridge.sim.bridge import BridgeConfig
+from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
 
 log = logging.getLogger("crt-eval")
 REPO = Path(__file__).resolve().parents[4]
@@ -87,7 +88,7 @@ def parser() -> argparse.ArgumentParser:
                    help="a crt-eval output folder run with --gate detect: its +crt rates become the table's gated row")
     p.add_argument("--size", type=int, default=128, help="camera side in pixels (the CRT's and the policy's)")
     p.add_argument("--camera", action="append")
-    p.add_argument("--camera-placement", choices=["metaworld", "lerobot"],
+    p.add_argument("--camera-placement", choices=sorted(CAMERA_PLACEMENTS),
                    help="Meta-World: the XML's camera poses (default) or LeRobot's corner2, nearer the table; the "
                    "policy's demonstrations must have had the same")
     p.add_argument("--max-steps", type=int, help="cap per episode (default: the task's limit)")
@@ -158,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError("--episodes must be at least 1")
         from crt_bridge.eval.protocol_run import check_policy_view
 
-        check_policy_view(Path(args.policy_path), args.camera_placement or "metaworld")
+        check_policy_view(Path(args.policy_path), args.camera_placement or DEFAULT_PLACEMENT)
     except (ValueError, EvalError) as err:
         print(f"crt-eval: {err}", file=sys.stderr)
         return 2
@@ -222,7 +223,7 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
     results = {"command": " ".join(["crt-eval", *(argv if argv is not None else sys.argv[1:])]),
                "tasks": tasks, "episodes_per_task": args.episodes, "seed": args.seed,
                "corruption_seed": args.corruption_seed, "size": args.size,
-               "camera_placement": args.camera_placement or "metaworld", "policy": str(args.policy_path),
+               "camera_placement": args.camera_placement or DEFAULT_PLACEMENT, "policy": str(args.policy_path),
                "model": str(model), "gate": args.gate, "detector": str(detector) if args.gate == "detect" else None,
                "started_unix_ns": now_unix_ns(), "conditions": []}
     done: dict[str, dict] = {}

@@ -21,7 +21,7 @@ A ``test`` protocol's seeds must lie in the test range, a ``dev`` one's in the d
     max_steps = 150
     size = 120
     camera = "corner2"
-    camera_placement = "lerobot"          # optional; default "metaworld" (crt_bridge.sim.metaworld)
+    camera_placement = "lerobot"          # optional; default "metaworld" (crt_bridge.sim.camera_placements)
     corruption_seed = 0
     corruptions = ["centered-square", "gaussian-noise:0.2", ...]   # default: the paper's five
     gated = true                          # also every +crt condition through crt-node's detect gate
@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from crt_bridge.eval.table import CLEAN, PAPER_CORRUPTIONS, Condition, paper_conditions
+from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
 from crt_bridge.sim.seeds import PURPOSES
 
 REPO = Path(__file__).resolve().parents[4]
@@ -94,7 +95,7 @@ class Protocol:
     source: dict = field(repr=False)  # the file as parsed, for results.json
     sha256: str = ""  # of the file's bytes
     scene_draw: str = ""  # whose permutation of the scenes (default: the name)
-    camera_placement: str = "metaworld"  # where the camera stands (crt_bridge.sim.metaworld.CAMERA_PLACEMENTS)
+    camera_placement: str = DEFAULT_PLACEMENT  # where the camera stands (crt_bridge.sim.camera_placements)
 
     def conditions(self) -> list[Condition]:
         """The paper's twelve (clean, clean+crt, each corruption without and with the CRT), then,
@@ -169,9 +170,7 @@ def load(path: str | Path) -> Protocol:
     scene_draw = data.get("scene_draw", "")
     if not isinstance(scene_draw, str):
         raise ProtocolError(f"{path}: scene_draw must be another protocol's name (a string), not {scene_draw!r}")
-    from crt_bridge.sim.metaworld import CAMERA_PLACEMENTS
-
-    camera_placement = data.get("camera_placement", "metaworld")
+    camera_placement = data.get("camera_placement", DEFAULT_PLACEMENT)
     if camera_placement not in CAMERA_PLACEMENTS:
         raise ProtocolError(f"{path}: camera_placement must be one of {', '.join(CAMERA_PLACEMENTS)}, not "
                             f"{camera_placement!r}")

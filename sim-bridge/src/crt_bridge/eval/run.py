@@ -77,7 +77,7 @@ class Episodes:
     size: int
     cameras: list[str] | None
     bridge: BridgeConfig
-    camera_placement: str | None = None  # Meta-World's (crt_bridge.sim.metaworld.CAMERA_PLACEMENTS); None: the XML's
+    camera_placement: str | None = None  # Meta-World (crt_bridge.sim.camera_placements); None: the XML's
 
 
 class ConditionRunner:

@@ -76,7 +76,7 @@ def make_simulator(
     goes on with the task's privileged scene (what its scripted expert reads,
     :mod:`crt_bridge.sim.libero_scene`); Meta-World's state is its full observation already.
     ``camera_placement`` (Meta-World only; None: the XML's poses): one of
-    :data:`~crt_bridge.sim.metaworld.CAMERA_PLACEMENTS`, e.g. ``"lerobot"``, LeRobot's corner2."""
+    :data:`~crt_bridge.sim.camera_placements.CAMERA_PLACEMENTS`, e.g. ``"lerobot"``, LeRobot's corner2."""
     if render_quality not in (None, *RENDER_QUALITIES):
         raise ValueError(f"unknown render quality {render_quality!r}; expected one of: {', '.join(RENDER_QUALITIES)}")
     benchmark, _, name = task.partition("/")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from crt_bridge.sim import Observation, episode_rng
+from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
 from crt_bridge.sim.gl import configure_gl
 from crt_bridge.sim.render_styles import (
     DEFAULT_STYLE,
@@ -33,13 +34,6 @@ from crt_bridge.sim.render_styles import (
 configure_gl()  # before anything imports mujoco
 
 DEFAULT_CAMERA = "corner2"
-# Where the cameras stand. ``metaworld``: the XML's own poses. ``lerobot``: LeRobot's Meta-World
-# env (``lerobot.envs.metaworld``, the one SmolVLA's MT50 numbers come from) moves corner2 to
-# (0.75, 0.075, 0.7), nearer the table, orientation unchanged.
-CAMERA_PLACEMENTS: dict[str, dict[str, tuple[float, float, float]]] = {
-    "metaworld": {},
-    "lerobot": {"corner2": (0.75, 0.075, 0.7)},
-}
 
 
 def _all_envs() -> dict:
@@ -110,7 +104,7 @@ class MetaWorldSim:
         cameras: list[str] | None = None,
         max_steps: int | None = None,
         render_style: str = DEFAULT_STYLE,
-        camera_placement: str = "metaworld",
+        camera_placement: str = DEFAULT_PLACEMENT,
     ):
         envs = _all_envs()
         if name not in envs:

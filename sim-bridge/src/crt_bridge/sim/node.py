@@ -22,6 +22,7 @@ from crt_bridge.bus.session import frame_pool_from_args
 from crt_bridge.logs import setup_logging
 from crt_bridge.sim import BENCHMARKS, RENDER_QUALITIES, default_size, make_simulator, resolve_tasks
 from crt_bridge.sim.bridge import NODE, Bridge, BridgeConfig
+from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS
 
 log = logging.getLogger("crt-sim")
 
@@ -40,7 +41,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--render-quality", choices=RENDER_QUALITIES,
                    help="LIBERO: default (robosuite's settings, what the shipped LIBERO models saw) or fast "
                         "(no multisampling, shadows, reflections); Meta-World is always fast")  # fmt: skip
-    p.add_argument("--camera-placement", choices=["metaworld", "lerobot"],
+    p.add_argument("--camera-placement", choices=sorted(CAMERA_PLACEMENTS),
                    help="Meta-World: the XML's camera poses (default) or LeRobot's Meta-World env's corner2, nearer "
                         "the table (what SmolVLA's MT50 numbers saw)")  # fmt: skip
     p.add_argument("--privileged-state", action="store_true",

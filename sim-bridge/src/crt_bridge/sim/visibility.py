@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
+
 # The paper's centered square at our default (``services/corruption``: side 0.3 of min(H, W)).
 SQUARE_SIDE = 0.3
 # Tasks whose goal is only a marker at a point drawn from ``env.goal_space`` in all three axes
@@ -116,7 +118,7 @@ class TaskSight:
 
 
 def task_sight(task: str, *, seed: int, scenes: int, size: int = 120, camera: str = "corner2",
-               side: float = SQUARE_SIDE, max_steps: int = 200, camera_placement: str = "metaworld") -> TaskSight:
+               side: float = SQUARE_SIDE, max_steps: int = 200, camera_placement: str = DEFAULT_PLACEMENT) -> TaskSight:
     from crt_bridge.sim.expert import MetaWorldExpert
     from crt_bridge.sim.metaworld import MetaWorldSim, needs_flip
 
@@ -224,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenes", type=int, default=10)
     parser.add_argument("--size", type=int, default=120)
     parser.add_argument("--camera", default="corner2")
-    parser.add_argument("--camera-placement", default="metaworld", choices=["metaworld", "lerobot"],
+    parser.add_argument("--camera-placement", default=DEFAULT_PLACEMENT, choices=sorted(CAMERA_PLACEMENTS),
                         help="the XML's camera poses, or LeRobot's Meta-World env's corner2 (nearer the table)")
     parser.add_argument("--side", type=float, default=SQUARE_SIDE)
     parser.add_argument("--max-steps", type=int, default=200)

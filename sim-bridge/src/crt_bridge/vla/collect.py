@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from crt_bridge.sim import make_simulator, resolve_tasks
+from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
 from crt_bridge.sim.seeds import (
     LIBERO_INIT_STATES,
     TRAINING_INIT_STATES,
@@ -214,12 +215,12 @@ def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str,
 
 
 def task_episodes(task: str, recipe: Recipe, *, episodes: int, seed: int, size: int, cameras: list[str],
-                  noise: list[float], max_steps: int, simulator_options: dict | None = None):
+                  noise: list[float], max_steps: int, simulator_options: dict):
     """``--format lerobot``: yields one task's expert episodes, each on its own scene, each with its
-    own noise generator (seeded by the scene), so an episode does not depend on the ones before."""
+    own noise generator (seeded by the scene), so an episode does not depend on the ones before.
+    ``simulator_options``: the recipe's, with this collection's settings (the camera placement)."""
     act = recipe.make_expert()
-    options = recipe.simulator_options if simulator_options is None else simulator_options
-    sim = make_simulator(task, seed=seed, width=size, height=size, cameras=cameras, **options)
+    sim = make_simulator(task, seed=seed, width=size, height=size, cameras=cameras, **simulator_options)
     try:
         for episode in range(episodes):
             scene = recipe.scene_of(seed, episode)
@@ -248,9 +249,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3],
                    help="per-episode std of the executed-action noise, cycled (LIBERO: the arm's 6 floats)")
     p.add_argument("--max-steps", type=int, help="per episode; default 200 (Meta-World) or 520 (LIBERO)")
-    p.add_argument("--camera-placement", choices=["metaworld", "lerobot"],
+    p.add_argument("--camera-placement", choices=sorted(CAMERA_PLACEMENTS),
                    help="lerobot, Meta-World: the XML's camera poses (default) or LeRobot's corner2, nearer the table "
-                   "(crt_bridge.sim.metaworld.CAMERA_PLACEMENTS); recorded in collect.json")
+                   "(crt_bridge.sim.camera_placements); recorded in collect.json")
     p.add_argument("--keep-failed", action="store_true",
                    help="lerobot: keep failed expert episodes (default: drop them, counted in collect.json)")
     p.add_argument("--per-task", action="store_true",
@@ -336,7 +337,7 @@ def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, came
     options = dict(recipe.simulator_options)
     if benchmark == "metaworld":
         # Recorded, so that resuming under another view is refused rather than mixed in.
-        settings["camera_placement"] = options["camera_placement"] = args.camera_placement or "metaworld"
+        settings["camera_placement"] = options["camera_placement"] = args.camera_placement or DEFAULT_PLACEMENT
 
     def episodes_of(task: str):
         return task_episodes(task, recipe, episodes=args.episodes, seed=args.seed, size=args.size, cameras=cameras,

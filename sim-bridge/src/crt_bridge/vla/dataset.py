@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from crt_bridge.sim.camera_placements import DEFAULT_PLACEMENT
 from crt_bridge.vla.features import IMAGE_PREFIX, STATE_KEY
 
 if TYPE_CHECKING:
@@ -372,7 +373,7 @@ def camera_placement_of(collect: dict | None) -> str | None:
     settings = collect.get("settings", collect)  # a per-task collection nests its settings
     if settings.get("benchmark", "metaworld") != "metaworld":
         return None
-    return settings.get("camera_placement", "metaworld")
+    return settings.get("camera_placement", DEFAULT_PLACEMENT)
 
 
 def _open_dataset(root: Path):
