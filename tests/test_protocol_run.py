@@ -117,3 +117,50 @@ def test_a_running_node_that_runs_another_model_is_refused(tmp_path, port, rust_
     assert run.returncode == 1, run.stderr[-2000:]
     assert "the running crt-node is not the one asked for" in run.stderr
     assert "identity-dynamic.onnx" in run.stderr and "sha256 differs" in run.stderr
+
+
+LIBERO_PROTOCOL = """
+name = "tiny-libero-dev"
+purpose = "dev"
+benchmark = "libero"
+tasks = ["libero_10/0"]
+scene_seeds = [500]
+episodes_per_task = 2
+max_steps = 2
+size = 64
+render_quality = "fast"
+corruptions = ["water-drops"]
+[policy]
+path = "{policy}"
+sha256 = "{policy_sha}"
+[crt]
+model = "{model}"
+sha256 = "{model_sha}"
+"""
+
+
+def test_a_libero_protocol_runs_its_dev_init_states_with_both_cameras(tmp_path, port, rust_bin):
+    """The LIBERO runner: scenes are the suite's dev init states, both cameras reach the bus, and
+    each +crt row pairs with its unrestored row by scene."""
+    from crt_bridge.sim.seeds import DEV_INIT_STATES
+    from crt_bridge.vla.pixel_policy import random_checkpoint
+
+    policy = tmp_path / "policy"
+    random_checkpoint(policy, camera="agentview", size=64, seed=0, state_dim=8, action_dim=7)
+    model = FIXTURES / "crt-tiny.onnx"
+    protocol = tmp_path / "libero.toml"
+    protocol.write_text(LIBERO_PROTOCOL.format(policy=policy, policy_sha=directory_sha256(policy), model=model,
+                                               model_sha=file_sha256(model)))
+    run = crt_eval(protocol, tmp_path / "out", port, str(Path(rust_bin("crt-node")).parent))
+    assert run.returncode == 0, run.stderr[-3000:]
+    records = [json.loads(line) for line in (tmp_path / "out" / "episodes.jsonl").read_text().splitlines()]
+    # clean, clean+crt, drops, drops+crt: two scenes each.
+    assert len(records) == 8 and all(r["steps"] == 2 and r["timeouts"] == 0 for r in records)
+    scenes = {(r["scene_seed"], r["variation"]) for r in records}
+    assert len(scenes) == 2 and all(seed == 500 and state in DEV_INIT_STATES for seed, state in scenes)
+    by_scene = {}
+    for r in records:
+        by_scene.setdefault((r["scene_seed"], r["variation"]), set()).add(r["scene_hash"])
+    assert all(len(hashes) == 1 for hashes in by_scene.values()), "a scene looked different in another condition"
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert "64² `agentview`, `wrist`" in table and "water-drops+crt" in table

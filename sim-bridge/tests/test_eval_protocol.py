@@ -275,3 +275,64 @@ def test_the_paper_table_sits_beside_ours_with_the_papers_own_ratios():
     # Ours, from the JSON: the dev run's lines 0.5 went 2/30 -> 18/30, significantly.
     assert "(2/30;" in rows["horizontal-lines:0.5"] and "(18/30;" in rows["horizontal-lines:0.5"]
     assert " *" in rows["horizontal-lines:0.5"] and " *" not in rows["gaussian-noise:0.2"]
+
+
+LIBERO_TEMPLATE = """
+name = "l"
+purpose = "{purpose}"
+benchmark = "libero"
+tasks = {tasks}
+scene_seeds = {seeds}
+episodes_per_task = {per_task}
+max_steps = 10
+size = 64
+{extra}
+[policy]
+path = "p"
+sha256 = "x"
+"""
+
+
+def write_libero(tmp_path: Path, **fields) -> Path:
+    values = {"purpose": "dev", "tasks": '["libero_10/0", "libero_10/3"]', "seeds": "[500]", "per_task": 5,
+              "extra": ""} | fields
+    path = tmp_path / "libero.toml"
+    path.write_text(LIBERO_TEMPLATE.format(**values))
+    return path
+
+
+def test_a_libero_protocol_draws_its_purposes_init_states(tmp_path):
+    """LIBERO's scenes are (seed, init state): a dev protocol draws init states 30-34 only, a test
+    one 35-49 only, so never one of the demonstrations' 0-29."""
+    from crt_bridge.sim.seeds import DEV_INIT_STATES, TEST_INIT_STATES
+
+    dev = load(write_libero(tmp_path))
+    assert dev.tasks == ["libero_10/0", "libero_10/3"]
+    assert dev.cameras == ["agentview", "wrist"] and dev.camera_placement is None and dev.render_quality is None
+    for task in dev.tasks:
+        states = sorted(e.scene.variation for e in dev.episodes() if e.task == task)
+        assert states == list(DEV_INIT_STATES)
+    test = load(write_libero(tmp_path, purpose="test", seeds="[1000, 1001]", per_task=30))
+    scenes = [e.scene for e in test.episodes() if e.task == "libero_10/0"]
+    assert len(set(scenes)) == 30 and {s.variation for s in scenes} == set(TEST_INIT_STATES)
+    with pytest.raises(ProtocolError, match="episodes_per_task must be 1-5 \\(5 distinct init states per seed\\)"):
+        load(write_libero(tmp_path, per_task=6))
+
+
+def test_a_libero_protocol_refuses_what_is_not_libero(tmp_path):
+    with pytest.raises(ProtocolError, match="LIBERO tasks are named libero_10/<index>"):
+        load(write_libero(tmp_path, tasks='["reach-v3"]'))
+    with pytest.raises(ProtocolError, match="camera_placement is a Meta-World setting"):
+        load(write_libero(tmp_path, extra='camera_placement = "lerobot"'))
+    with pytest.raises(ProtocolError, match="render_quality must be one of default, fast"):
+        load(write_libero(tmp_path, extra='render_quality = "pretty"'))
+    with pytest.raises(ProtocolError, match="name camera or cameras, not both"):
+        load(write_libero(tmp_path, extra='camera = "agentview"\ncameras = ["wrist"]'))
+    with pytest.raises(ProtocolError, match="cameras must be a non-empty list"):
+        load(write_libero(tmp_path, extra="cameras = []"))
+    one = load(write_libero(tmp_path, extra='cameras = ["agentview"]\nrender_quality = "fast"'))
+    assert one.cameras == ["agentview"] and one.render_quality == "fast"
+    with pytest.raises(ProtocolError, match="benchmark must be one of metaworld, libero"):
+        path = write_libero(tmp_path)
+        path.write_text(path.read_text().replace('"libero"', '"robocasa"'))
+        load(path)

@@ -34,6 +34,8 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "conv-tiny": TrainConfig(epochs=1, lr=2e-3, batch_size=4, accumulation=1, crop=32, val_limit=8),
     "conv-small": TrainConfig(epochs=1000, lr=6e-4, batch_size=8, accumulation=1, crop=96, warmup_steps=100,
                               val_limit=60),
+    "conv-fine": TrainConfig(epochs=1000, lr=6e-4, batch_size=8, accumulation=1, crop=64, warmup_steps=100,
+                             val_limit=60),
     # Paper Table II.
     "libero": TrainConfig(epochs=30, lr=1e-4, batch_size=12, accumulation=12),
     "metaworld": TrainConfig(epochs=37, lr=7e-4, batch_size=8, accumulation=32),

@@ -35,6 +35,7 @@ PRESETS: dict[str, DiscriminatorConfig] = {
     # The convolutional generators are judged by the same critics as the ViTs they are compared with.
     "conv-tiny": DiscriminatorConfig(patch=8, dim=32, depth=1, heads=2),
     "conv-small": DiscriminatorConfig(patch=16, dim=128, depth=3, heads=4),
+    "conv-fine": DiscriminatorConfig(patch=16, dim=128, depth=3, heads=4),
     "libero": DiscriminatorConfig(patch=24, dim=384, depth=6, heads=6),
     "metaworld": DiscriminatorConfig(patch=32, dim=384, depth=6, heads=6),
 }

@@ -11,6 +11,11 @@ policy or CRT, so that the two runs pair by scene).
 A ``test`` protocol's seeds must lie in the test range, a ``dev`` one's in the dev range
 (:mod:`crt_bridge.sim.seeds`).
 
+On LIBERO (``benchmark = "libero"``, tasks named ``libero_10/<index>``) a scene is ``(seed,
+init state)``: one of the suite's init states of the protocol's purpose (dev 30-34, test 35-49),
+with the fixtures placed from ``seed``; both cameras by default, and the renderer's settings
+(``render_quality``) named, since a policy learns the frames its demonstrations were rendered with.
+
     name = "metaworld-pixel-dev"
     purpose = "dev"                       # or "test"
     benchmark = "metaworld"
@@ -21,7 +26,10 @@ A ``test`` protocol's seeds must lie in the test range, a ``dev`` one's in the d
     max_steps = 150
     size = 120
     camera = "corner2"
-    camera_placement = "lerobot"          # optional; default "metaworld" (crt_bridge.sim.camera_placements)
+    camera_placement = "lerobot"          # optional, Meta-World only; default "metaworld"
+                                          # (crt_bridge.sim.camera_placements)
+    cameras = ["agentview", "wrist"]      # instead of camera: several (LIBERO's default: these two)
+    render_quality = "fast"               # optional (crt_bridge.sim.RENDER_QUALITIES); default: the simulator's
     corruption_seed = 0
     corruptions = ["centered-square", "gaussian-noise:0.2", ...]   # default: the paper's five
     gated = true                          # also every +crt condition through crt-node's detect gate
@@ -45,11 +53,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from crt_bridge.eval.table import CLEAN, PAPER_CORRUPTIONS, Condition, paper_conditions
+from crt_bridge.sim import RENDER_QUALITIES
 from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
-from crt_bridge.sim.seeds import PURPOSES
+from crt_bridge.sim.seeds import DEV_INIT_STATES, PURPOSES, TEST_INIT_STATES
 
 REPO = Path(__file__).resolve().parents[4]
 VARIATIONS_PER_SEED = 50  # MT1 gives 50 object/goal placements per seed
+BENCHMARKS = ("metaworld", "libero")
+# LIBERO's scenes per seed: the init states the purpose may use (crt_bridge.sim.seeds).
+LIBERO_INIT_STATES = {"dev": DEV_INIT_STATES, "test": TEST_INIT_STATES}
+LIBERO_CAMERAS = ["agentview", "wrist"]
 
 
 class ProtocolError(ValueError):
@@ -81,7 +94,7 @@ class Protocol:
     episodes_per_task: int
     max_steps: int
     size: int
-    camera: str
+    cameras: list[str]
     corruption_seed: int
     corruptions: list[str]
     gated: bool
@@ -95,7 +108,14 @@ class Protocol:
     source: dict = field(repr=False)  # the file as parsed, for results.json
     sha256: str = ""  # of the file's bytes
     scene_draw: str = ""  # whose permutation of the scenes (default: the name)
-    camera_placement: str = DEFAULT_PLACEMENT  # where the camera stands (crt_bridge.sim.camera_placements)
+    # Where Meta-World's camera stands (crt_bridge.sim.camera_placements); None on LIBERO.
+    camera_placement: str | None = DEFAULT_PLACEMENT
+    render_quality: str | None = None  # None: the simulator's default (crt_bridge.sim.make_simulator)
+
+    def scene_pool(self) -> list[Scene]:
+        """Every scene a task of this protocol may be given, in a fixed order: Meta-World's 50
+        variations of each seed, or LIBERO's init states of the protocol's purpose under each seed."""
+        return scene_pool(self.benchmark, self.purpose, self.scene_seeds)
 
     def conditions(self) -> list[Condition]:
         """The paper's twelve (clean, clean+crt, each corruption without and with the CRT), then,
@@ -111,11 +131,16 @@ class Protocol:
         """Every episode of every task, scenes distinct within a task."""
         planned = []
         for t_index, task in enumerate(self.tasks):
-            pool = [Scene(seed, v) for seed in self.scene_seeds for v in range(VARIATIONS_PER_SEED)]
+            pool = self.scene_pool()
             random.Random(f"{self.scene_draw or self.name}/{task}").shuffle(pool)
             for e in range(self.episodes_per_task):
                 planned.append(PlannedEpisode(task, t_index * self.episodes_per_task + e, pool[e]))
         return planned
+
+
+def scene_pool(benchmark: str, purpose: str, seeds: list[int]) -> list[Scene]:
+    per_seed = LIBERO_INIT_STATES[purpose] if benchmark == "libero" else range(VARIATIONS_PER_SEED)
+    return [Scene(seed, v) for seed in seeds for v in per_seed]
 
 
 def load(path: str | Path) -> Protocol:
@@ -146,15 +171,21 @@ def load(path: str | Path) -> Protocol:
     if len(set(seeds)) != len(seeds):
         raise ProtocolError(f"{path}: scene_seeds repeats a seed: {seeds}")
     benchmark = need(data, "benchmark", str)
-    if benchmark != "metaworld":
-        raise ProtocolError(f"{path}: benchmark {benchmark!r} has no protocol runner yet (metaworld only)")
-    tasks = [f"metaworld/{t}" if "/" not in t else t for t in need(data, "tasks", list)]
+    if benchmark not in BENCHMARKS:
+        raise ProtocolError(f"{path}: benchmark must be one of {', '.join(BENCHMARKS)}, not {benchmark!r}")
+    tasks = need(data, "tasks", list)
+    if benchmark == "metaworld":
+        tasks = [f"metaworld/{t}" if "/" not in t else t for t in tasks]
+    elif not all(isinstance(t, str) and t.startswith("libero_10/") for t in tasks):
+        raise ProtocolError(f"{path}: LIBERO tasks are named libero_10/<index>, not {tasks}")
     if not tasks or len(set(tasks)) != len(tasks):
         raise ProtocolError(f"{path}: tasks must be a non-empty list without repeats")
     per_task = need(data, "episodes_per_task", int)
-    if not 1 <= per_task <= VARIATIONS_PER_SEED * len(seeds):
-        raise ProtocolError(f"{path}: episodes_per_task must be 1-{VARIATIONS_PER_SEED * len(seeds)} "
-                            f"({VARIATIONS_PER_SEED} distinct scenes per seed), not {per_task}")
+    pool = len(scene_pool(benchmark, purpose, seeds))
+    if not 1 <= per_task <= pool:
+        what = ("init states" if benchmark == "libero" else "variations") + " per seed"
+        raise ProtocolError(f"{path}: episodes_per_task must be 1-{pool} ({pool // len(seeds)} distinct {what}), "
+                            f"not {per_task}")
     policy = need(data, "policy", dict)
     gated = bool(data.get("gated", False))
     if "crt" in data:
@@ -170,22 +201,55 @@ def load(path: str | Path) -> Protocol:
     scene_draw = data.get("scene_draw", "")
     if not isinstance(scene_draw, str):
         raise ProtocolError(f"{path}: scene_draw must be another protocol's name (a string), not {scene_draw!r}")
-    camera_placement = data.get("camera_placement", DEFAULT_PLACEMENT)
-    if camera_placement not in CAMERA_PLACEMENTS:
-        raise ProtocolError(f"{path}: camera_placement must be one of {', '.join(CAMERA_PLACEMENTS)}, not "
-                            f"{camera_placement!r}")
+    if benchmark == "libero":
+        if "camera_placement" in data:
+            raise ProtocolError(f"{path}: camera_placement is a Meta-World setting; LIBERO's cameras stand where "
+                                "its scenes put them")
+        camera_placement = None
+    else:
+        camera_placement = data.get("camera_placement", DEFAULT_PLACEMENT)
+        if camera_placement not in CAMERA_PLACEMENTS:
+            raise ProtocolError(f"{path}: camera_placement must be one of {', '.join(CAMERA_PLACEMENTS)}, not "
+                                f"{camera_placement!r}")
+    cameras = _cameras(path, data, benchmark)
+    render_quality = data.get("render_quality")
+    if render_quality not in (None, *RENDER_QUALITIES):
+        raise ProtocolError(f"{path}: render_quality must be one of {', '.join(RENDER_QUALITIES)}, not "
+                            f"{render_quality!r}")
+    if benchmark == "metaworld" and render_quality == "default":
+        raise ProtocolError(f"{path}: Meta-World renders with the fast settings only (render_quality = \"fast\" "
+                            "or no key)")
     detector = crt.get("detector")
     if gated and not detector:
         raise ProtocolError(f"{path}: gated = true needs crt.detector and crt.detector_sha256")
     return Protocol(
         name=need(data, "name", str), purpose=purpose, benchmark=benchmark, tasks=tasks, scene_seeds=seeds,
         episodes_per_task=per_task, max_steps=need(data, "max_steps", int), size=need(data, "size", int),
-        camera=data.get("camera", "corner2"), corruption_seed=int(data.get("corruption_seed", 0)),
+        cameras=cameras, corruption_seed=int(data.get("corruption_seed", 0)),
         corruptions=list(corruptions), gated=gated,
         policy_path=REPO / need(policy, "path", str, "policy."), policy_sha256=need(policy, "sha256", str, "policy."),
         model=model, model_sha256=model_sha256,
         detector=REPO / detector if detector else None,
         detector_sha256=crt.get("detector_sha256") if detector else None,
         threshold=float(crt.get("threshold", 0.5)), source=data, sha256=hashlib.sha256(raw).hexdigest(),
-        scene_draw=scene_draw, camera_placement=camera_placement,
+        scene_draw=scene_draw, camera_placement=camera_placement, render_quality=render_quality,
     )
+
+
+def _cameras(path: Path, data: dict, benchmark: str) -> list[str]:
+    """``camera = "x"`` or ``cameras = [...]``, not both; by default Meta-World's corner2 or
+    LIBERO's two."""
+    if "camera" in data and "cameras" in data:
+        raise ProtocolError(f"{path}: name camera or cameras, not both")
+    if "cameras" in data:
+        cameras = data["cameras"]
+        if not isinstance(cameras, list) or not cameras or not all(isinstance(c, str) for c in cameras) \
+                or len(set(cameras)) != len(cameras):
+            raise ProtocolError(f"{path}: cameras must be a non-empty list of camera names without repeats, "
+                                f"not {cameras!r}")
+        return list(cameras)
+    if "camera" in data:
+        if not isinstance(data["camera"], str):
+            raise ProtocolError(f"{path}: camera must be a camera name, not {data['camera']!r}")
+        return [data["camera"]]
+    return list(LIBERO_CAMERAS) if benchmark == "libero" else ["corner2"]

@@ -140,7 +140,8 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
                  action_timeout_s: float, on_episode: Callable[[str, int], None] = lambda name, n: None) -> dict:
     """Runs every episode of every condition not yet in the log; returns results.json's content."""
     check_pinned_files(protocol)
-    check_policy_view(protocol.policy_path, protocol.camera_placement)
+    if protocol.camera_placement is not None:  # Meta-World's setting; LIBERO's cameras are its scenes'
+        check_policy_view(protocol.policy_path, protocol.camera_placement)
     revision = git_revision()  # of the code that runs: taken once, before anything runs
     out.mkdir(parents=True, exist_ok=True)
     episode_log = EpisodeLog(out / LOG, protocol)
@@ -194,7 +195,8 @@ def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frame
     def bridge_for(task: str) -> Bridge:
         if task not in sims:
             sims[task] = make_simulator(task, seed=protocol.scene_seeds[0], width=protocol.size,
-                                        height=protocol.size, cameras=[protocol.camera],
+                                        height=protocol.size, cameras=protocol.cameras,
+                                        render_quality=protocol.render_quality,
                                         camera_placement=protocol.camera_placement)
         return Bridge(sims[task], frames, actions, protocol.scene_seeds[0], bridge_config)
 

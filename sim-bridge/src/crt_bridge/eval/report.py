@@ -79,12 +79,15 @@ def markdown(results: dict) -> str:
         return "" if placement == "metaworld" else f" ({placement} camera placement)"
 
     protocol = results["protocol"]
+    default_cameras = ["agentview", "wrist"] if protocol.get("benchmark") == "libero" else ["corner2"]
+    cameras = ", ".join(f"`{c}`" for c in protocol.get("cameras", [protocol["camera"]] if "camera" in protocol
+                                                        else default_cameras))
     lines = [
         f"# {protocol['name']} ({protocol['purpose']} protocol)",
         "",
         f"Tasks: {', '.join(protocol['tasks'])}; {protocol['episodes_per_task']} distinct scenes per task "
         f"(scene seeds {protocol['scene_seeds']}); step cap {protocol['max_steps']} in every condition; "
-        f"{protocol['size']}² `{protocol.get('camera', 'corner2')}`"
+        f"{protocol['size']}² {cameras}"
         f"{placement_note(protocol.get('camera_placement', 'metaworld'))}. Protocol sha256 "
         f"`{results['protocol_sha256'][:16]}`, git `{results['git_revision']}`.",
         "",
