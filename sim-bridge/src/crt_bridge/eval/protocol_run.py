@@ -114,7 +114,7 @@ def check_policy_view(policy_path: Path, camera_placement: str) -> None:
     blame on nothing. The record is its ``training.json``: beside the weights, in a shipped
     checkpoint's ``provenance/``, or for a snapshot (``RUN/epochs/NNN``) in its run's folder.
     Policies without one (a hub checkpoint) are not checked."""
-    from crt_bridge.vla.dataset import camera_placement_of
+    from crt_bridge.vla.dataset import camera_placements_of
 
     candidates = [policy_path / "training.json", policy_path / "provenance" / "training.json"]
     if policy_path.parent.name == "epochs":
@@ -128,8 +128,7 @@ def check_policy_view(policy_path: Path, camera_placement: str) -> None:
     placement = data.get("camera_placement")
     if placement is None:  # trained before the setting was recorded in training.json
         collects = data.get("collect")
-        placements = {camera_placement_of(c) for c in (collects if isinstance(collects, list) else [collects])}
-        placement = next(iter(placements - {None}), None)
+        placement = next(iter(camera_placements_of(collects if isinstance(collects, list) else [collects])), None)
     if placement is not None and placement != camera_placement:
         raise EvalError(f"{policy_path} learned from frames with the {placement!r} camera placement; this run "
                         f"places the camera {camera_placement!r} (a protocol's camera_placement, crt-eval's "

@@ -322,7 +322,7 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
     if len({path.resolve() for path in roots}) != len(roots):
         raise ValueError(f"a dataset is given twice: {[str(path) for path in roots]}")
     collects = [_read_json(source / PROVENANCE) for source in sources]
-    placements = {camera_placement_of(collect) for collect in collects} - {None}
+    placements = camera_placements_of(collects)
     if len(placements) > 1:
         raise ValueError(f"{[str(s) for s in sources]} mix Meta-World camera placements {sorted(placements)}: one "
                          "policy learns one view")
@@ -363,6 +363,12 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
                           np.concatenate(parts[ACTION_KEY]).astype(np.float32),
                           np.concatenate(parts["episode_index"]), np.concatenate(parts["task_index"]),
                           instructions, camera, size, meta)
+
+
+def camera_placements_of(collects: list[dict | None]) -> set[str]:
+    """The Meta-World camera placements a training set's collections used (empty for LIBERO or no
+    record): one policy learns one, so more than one is refused by whoever reads the set."""
+    return {camera_placement_of(collect) for collect in collects} - {None}
 
 
 def camera_placement_of(collect: dict | None) -> str | None:
