@@ -231,6 +231,25 @@ def test_identity_pairs_join_training_only(tiny_pairs, tmp_path):
     assert config["identity_pairs"] and "none" not in config["corruptions"]
 
 
+def test_a_repeated_corruption_is_listed_n_times_in_training_only(tiny_pairs, tmp_path):
+    from crt_models.config import TrainError
+
+    base = ["--preset", "tiny", *data_args(tiny_pairs), "--amp", "none", "--quiet", "--batch-size", "4",
+            "--crop", "32", "--epochs", "1"]
+    train(base + ["--out", str(tmp_path / "plain")])
+    train(base + ["--out", str(tmp_path / "thrice"), "--repeat", "centered-square:0.3=3"])
+    plain = json.loads((tmp_path / "plain" / "config.json").read_text())
+    thrice = json.loads((tmp_path / "thrice" / "config.json").read_text())
+    per_set = plain["train_pairs"] // 2  # tiny_pairs: two corruptions of the same clean frames
+    assert thrice["train_pairs"] == plain["train_pairs"] + 2 * per_set
+    assert thrice["val_pairs"] == plain["val_pairs"]
+    for bad, message in (("haze:1=2", "'haze:1' is not a corruption of the training data"),
+                         ("centered-square:0.3=0", "N must be a whole number >= 1"),
+                         ("centered-square:0.3", "expected CORRUPTION=N")):
+        with pytest.raises(TrainError, match=message):
+            train(base + ["--out", str(tmp_path / "bad"), "--repeat", bad])
+
+
 @pytest.mark.parametrize("clean_link", ["../clean", "clean"])
 def test_identity_pairs_count_each_clean_frame_once(tmp_path, clean_link):
     """Paired sets name the same clean frames, through one shared ../clean folder or each through

@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--identity-pairs", action="store_true",
                     help="also train on clean -> clean pairs (each training episode's clean frames once), so a "
                          "mask gate learns to stay shut on frames with nothing to restore")
+    ap.add_argument("--repeat", action="append", default=[], metavar="CORRUPTION=N",
+                    help="list one corruption's training pairs N times per epoch (e.g. gaussian-noise:0.2=3; each "
+                         "repeat gets its own crop): a corruption learned at the rate of its share gets more of it")
     ap.add_argument("--select", choices=SELECTION_RULES, default="mean",
                     help="best.safetensors: highest mean val PSNR, highest worst per-corruption gain over the input, "
                     "or lowest worst per-corruption action fidelity of --policy")

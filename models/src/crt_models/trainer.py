@@ -139,6 +139,28 @@ def refuse_held_out_sets(roots: list[str]) -> None:
                              f"\"{purpose}\"): crt-eval-restore reads it, crt-train never does")
 
 
+def parse_repeats(specs: list[str], labels: list[str]) -> dict[str, int]:
+    """``--repeat CORRUPTION=N`` values as {corruption label: N}."""
+    repeats: dict[str, int] = {}
+    for spec in specs:
+        label, equals, count = spec.rpartition("=")
+        if not equals:
+            raise TrainError(f"--repeat {spec}: expected CORRUPTION=N, e.g. gaussian-noise:0.2=3")
+        if label not in labels:
+            raise TrainError(f"--repeat {spec}: {label!r} is not a corruption of the training data "
+                             f"({', '.join(labels)})")
+        if not count.isdigit() or int(count) < 1:
+            raise TrainError(f"--repeat {spec}: N must be a whole number >= 1")
+        repeats[label] = int(count)
+    return repeats
+
+
+def repeat_pairs(pairs: list[Pair], repeats: dict[str, int]) -> list[Pair]:
+    """Each pair listed as often as its corruption's repeat count (1 by default), in place: the list
+    stays a function of the arguments alone, so a resumed run sees the same epochs."""
+    return [p for p in pairs for _ in range(repeats.get(p.corruption, 1))]
+
+
 def load_data(args: argparse.Namespace, tc: TrainConfig, gcfg, dcfg) -> Data:
     """Every paired set, split by episode (one rule: crt_models.data), labels across all."""
     refuse_held_out_sets(args.data)
@@ -149,6 +171,7 @@ def load_data(args: argparse.Namespace, tc: TrainConfig, gcfg, dcfg) -> Data:
         unique = {clean_frame_key(p): p for p in train_pairs}
         train_pairs += [replace(p, corrupted=p.clean, corruption=IDENTITY) for _, p in sorted(unique.items())]
         labels = labels + [IDENTITY]
+    train_pairs = repeat_pairs(train_pairs, parse_repeats(args.repeat, labels))
     for what, size in (("crop", tc.crop), ("val crop", tc.val_crop)):
         if size and (size % gcfg.multiple or (what == "crop" and size % dcfg.patch)):
             raise TrainError(f"{what} {size} must be a multiple of {gcfg.multiple} (the generator) "
