@@ -15,20 +15,49 @@ import pytest
 from crt_models.evaluate import BASELINES, OnnxRestorer, evaluate
 
 MODELS = Path(__file__).resolve().parents[1]
+FRAMES = Path(__file__).parent / "frames"
 FIVE = {"centered-square", "gaussian-noise:0.2", "horizontal-lines:0.2", "horizontal-lines:0.5", "water-drops"}
+# crt-corrupt's defaults, written out by the newer paired sets ("centered-square:0.3", "water-drops:8").
+DEFAULT_PARAMETERS = {"centered-square": "0.3", "water-drops": "8"}
+# Each model, the sample of the test set of the frames it was trained on: the shipped Meta-World CRT
+# sees the ten-task policy's view (LeRobot's camera placement); the 128² ViT it replaced, and its int8
+# twin, saw Meta-World's own camera pose. The conv net has no int8 twin: crt-quantize quantises
+# MatMul/Gemm, and it has none.
+SAMPLES = {"metaworld": "metaworld-near", "libero": "libero", "metaworld-128-gated": "metaworld",
+           "metaworld-128-gated-int8": "metaworld", "libero-int8": "libero"}
 
 
-@pytest.mark.parametrize("benchmark", ["metaworld", "libero", "metaworld-int8", "libero-int8"])
-def test_shipped_crt_beats_the_corrupted_input_on_all_five(benchmark):
-    model = MODELS / f"{benchmark}.onnx"
-    benchmark = benchmark.removesuffix("-int8")
-    results = evaluate([str(Path(__file__).parent / "frames" / benchmark)],
-                       {"identity": BASELINES["identity"], "crt": OnnxRestorer(str(model))}, limit=None, split="all")
-    assert set(results) == FIVE
+def canonical(spec: str) -> str:
+    name, _, parameter = spec.partition(":")
+    return name if DEFAULT_PARAMETERS.get(name) == parameter else spec
+
+
+@pytest.mark.parametrize("model", sorted(SAMPLES))
+def test_every_crt_here_beats_the_corrupted_input_on_all_five(model):
+    results = evaluate([str(FRAMES / SAMPLES[model])],
+                       {"identity": BASELINES["identity"], "crt": OnnxRestorer(str(MODELS / f"{model}.onnx"))},
+                       limit=None, split="all")
+    assert {canonical(c) for c in results} == FIVE
     for corruption, by_method in results.items():
         crt, identity = by_method["crt"], by_method["identity"]
         assert crt["n"] == identity["n"] == 6
-        assert crt["psnr"] > identity["psnr"], (benchmark, corruption, crt["psnr"], identity["psnr"])
+        assert crt["psnr"] > identity["psnr"], (model, corruption, crt["psnr"], identity["psnr"])
+
+
+def test_the_shipped_metaworld_crt_beats_every_blind_baseline_with_a_margin():
+    """Issue #15's bar on the sample of its test set: above the input, the median filter and
+    non-local means on every corruption, with room (1 dB over the input, 0.5 dB over the filters;
+    measured at shipping: >= 2.0 dB and >= 1.9 dB), and no more than 1 dB under Telea given the
+    true mask on the lines (measured: above it)."""
+    methods = {name: BASELINES[name] for name in ("identity", "median", "nlm", "telea")}
+    results = evaluate([str(FRAMES / "metaworld-near")], methods | {"crt": OnnxRestorer(str(MODELS / "metaworld.onnx"))},
+                       limit=None, split="all")
+    for corruption, by_method in results.items():
+        crt = by_method["crt"]["psnr"]
+        assert crt >= by_method["identity"]["psnr"] + 1.0, (corruption, by_method)
+        assert crt >= max(by_method["median"]["psnr"], by_method["nlm"]["psnr"]) + 0.5, (corruption, by_method)
+        if corruption.startswith("horizontal-lines"):
+            assert crt >= by_method["telea"]["psnr"] - 1.0, (corruption, by_method)
 
 
 @pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
@@ -37,16 +66,16 @@ def test_shipped_crt_metadata_says_what_it_is(benchmark):
     config = json.loads(meta["crt.config"])
     assert config["mask_gate"] and config["residual"]
     assert meta["crt.dynamic_hw"] == "true" and meta["crt.hw_multiple_of"] == "8"
-    assert set(meta["crt.corruptions_seen"].split(",")) == FIVE
+    assert {canonical(c) for c in meta["crt.corruptions_seen"].split(",")} == FIVE
     assert ("LIBERO" if benchmark == "libero" else "Meta-World") in meta["crt.training_data"]
 
 
-@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
-def test_int8_twins_say_what_they_cost_and_cost_at_most_a_tenth_of_a_db(benchmark):
-    meta = {p.key: p.value for p in onnx.load(str(MODELS / f"{benchmark}-int8.onnx")).metadata_props}
-    fp32 = {p.key: p.value for p in onnx.load(str(MODELS / f"{benchmark}.onnx")).metadata_props}
+@pytest.mark.parametrize("model", ["metaworld-128-gated", "libero"])
+def test_int8_twins_say_what_they_cost_and_cost_at_most_a_tenth_of_a_db(model):
+    meta = {p.key: p.value for p in onnx.load(str(MODELS / f"{model}-int8.onnx")).metadata_props}
+    fp32 = {p.key: p.value for p in onnx.load(str(MODELS / f"{model}.onnx")).metadata_props}
     assert meta["crt.weights_sha256"] == fp32["crt.weights_sha256"]
-    assert hashlib.sha256((MODELS / f"{benchmark}.onnx").read_bytes()).hexdigest() in meta["crt.int8"]
+    assert hashlib.sha256((MODELS / f"{model}.onnx").read_bytes()).hexdigest() in meta["crt.int8"]
     deltas = json.loads(meta["crt.int8_psnr_delta_db"])
     assert set(deltas) == FIVE and all(delta >= -0.1 for delta in deltas.values()), deltas
 

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from .checkpoint import load_generator, weights_sha256
+from .conv_restorer import ConvConfig
 from .generator import PRESETS, build_generator, count_parameters, get_config
 
 INPUT_NAME = "image"
@@ -186,12 +187,14 @@ def main(argv: list[str] | None = None) -> int:
     if size % multiple:
         print(f"crt-export: --size {size} is not a multiple of {multiple}", file=sys.stderr)
         return 2
+    whole_frame = ("none (a convolutional net: local, no attention)" if isinstance(cfg, ConvConfig)
+                   else "none (global attention over the whole frame)")
     metadata = {
         "crt.interface": "image float32 [N,3,H,W] RGB in [0,1] -> restored float32 [N,3,H,W] in [0,1]",
         "crt.input_size": f"{size}x{size}",
         "crt.dynamic_hw": "true" if args.dynamic_hw else "false",
         "crt.hw_multiple_of": str(multiple),
-        "crt.window": str(args.window or "none (global attention over the whole frame)"),
+        "crt.window": str(args.window or whole_frame),
         "crt.preset": preset,
         "crt.config": json.dumps(cfg.to_dict(), sort_keys=True),
         "crt.parameters": str(count_parameters(model)),

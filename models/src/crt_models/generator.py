@@ -77,9 +77,9 @@ PRESETS: dict[str, GeneratorConfig | ConvConfig] = {
     "conv-tiny": ConvConfig(stem=2, width=8, enc_blocks=(1, 1), middle_blocks=1, dec_blocks=(1, 1), image_size=64),
     "conv-small": ConvConfig(stem=4, width=64, enc_blocks=(2,), middle_blocks=4, dec_blocks=(2,)),
     # Half the stem, two levels: 2x2 pixel cells at the top level, so the head predicts each pixel
-    # from features that saw it at twice conv-small's resolution. Same cost per training step as
-    # conv-small on one thread; trained on sigma = 0.2 noise alone for 4 minutes it reached
-    # 27.2 dB where conv-small reached 25.6 (held-out frames, same crops; models/README.md).
+    # from features that saw it at twice conv-small's resolution. With two middle blocks, trained on
+    # sigma = 0.2 noise alone for 4 minutes on one thread (as many steps as conv-small), it reached
+    # 27.2 dB where conv-small reached 25.6 (models/runs/noise-probe); shipped as metaworld.onnx.
     "conv-fine": ConvConfig(stem=2, width=32, enc_blocks=(1, 1), middle_blocks=4, dec_blocks=(1, 1)),
 }
 

@@ -9,8 +9,8 @@ load. The fp32 model's metadata is carried over, and the int8 model adds:
 - ``crt.int8_psnr_delta_db``: per corruption, int8 PSNR minus fp32 PSNR on the paired sets given
   with ``--data`` (JSON), and ``crt.int8_eval_data``: which sets, how many pairs.
 
-    crt-quantize --model models/metaworld.onnx --out models/metaworld-int8.onnx \\
-        --data models/tests/frames/metaworld
+    crt-quantize --model models/libero.onnx --out models/libero-int8.onnx \\
+        --data models/tests/frames/libero
 
 ``crt-export --int8`` runs the same after writing its fp32 model.
 """

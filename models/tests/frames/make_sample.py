@@ -1,6 +1,11 @@
 """Rebuilds the committed sample of the independent test sets that `test_shipped_models.py` scores.
 
-    python models/tests/frames/make_sample.py     # after building models/data/{mw128test,libero128test}-*
+    python models/tests/frames/make_sample.py [SAMPLE...]   # default: all; each needs its models/data sets
+
+`metaworld` and `libero` are the first shipped CRTs' test sets (models/data/{mw128test,libero128test}-*,
+128², Meta-World's camera pose) and the detectors' sample; `metaworld-near` is the ten-task policy's
+test set from LeRobot's camera placement (models/data/mt10near-120test-*, 120²), the one the shipped
+Meta-World CRT is judged on since it was trained on that view.
 
 For each benchmark and each of the paper's five corruptions, the same evenly spaced 6 pairs that
 `crt-eval-restore --limit 6` scores (no choosing), copied with one `pairs.jsonl` per benchmark.
@@ -8,18 +13,20 @@ For each benchmark and each of the paper's five corruptions, the same evenly spa
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[3]
-SETS = {"metaworld": "mw128test", "libero": "libero128test"}
+SETS = {"metaworld": "mw128test", "libero": "libero128test", "metaworld-near": "mt10near-120test"}
 CORRUPTIONS = ("centered-square", "gaussian-noise_0.2", "horizontal-lines_0.2", "horizontal-lines_0.5", "water-drops")
 PER_CORRUPTION = 6
 
 
-def main() -> None:
-    for benchmark, prefix in SETS.items():
+def main(samples: list[str]) -> None:
+    for benchmark in samples or SETS:
+        prefix = SETS[benchmark]
         out = Path(__file__).parent / benchmark
         shutil.rmtree(out, ignore_errors=True)
         rows = []
@@ -40,4 +47,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
