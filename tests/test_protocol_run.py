@@ -11,6 +11,14 @@ from pathlib import Path
 from crt_bridge.bus.health import directory_sha256, file_sha256
 
 FIXTURES = Path(__file__).resolve().parents[1] / "services" / "crt-node" / "tests" / "fixtures"
+# What every protocol here pins: the policy and the CRT, by sha256.
+PINS = """[policy]
+path = "{policy}"
+sha256 = "{policy_sha}"
+[crt]
+model = "{model}"
+sha256 = "{model_sha}"
+"""
 PROTOCOL = """
 name = "tiny-dev"
 purpose = "dev"
@@ -22,13 +30,7 @@ max_steps = 3
 size = 120
 corruptions = ["centered-square"]
 gated = true
-[policy]
-path = "{policy}"
-sha256 = "{policy_sha}"
-[crt]
-model = "{model}"
-sha256 = "{model_sha}"
-detector = "{detector}"
+""" + PINS + """detector = "{detector}"
 detector_sha256 = "{detector_sha}"
 threshold = 0.5
 """
@@ -130,13 +132,7 @@ max_steps = 2
 size = 64
 render_quality = "fast"
 corruptions = ["water-drops"]
-[policy]
-path = "{policy}"
-sha256 = "{policy_sha}"
-[crt]
-model = "{model}"
-sha256 = "{model_sha}"
-"""
+""" + PINS
 
 
 def test_a_libero_protocol_runs_its_dev_init_states_with_both_cameras(tmp_path, port, rust_bin):
