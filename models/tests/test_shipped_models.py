@@ -50,8 +50,8 @@ def test_the_shipped_metaworld_crt_beats_every_blind_baseline_with_a_margin():
     measured at shipping: >= 2.0 dB and >= 1.9 dB), and no more than 1 dB under Telea given the
     true mask on the lines (measured: above it)."""
     methods = {name: BASELINES[name] for name in ("identity", "median", "nlm", "telea")}
-    results = evaluate([str(FRAMES / "metaworld-near")], methods | {"crt": OnnxRestorer(str(MODELS / "metaworld.onnx"))},
-                       limit=None, split="all")
+    methods["crt"] = OnnxRestorer(str(MODELS / "metaworld.onnx"))
+    results = evaluate([str(FRAMES / "metaworld-near")], methods, limit=None, split="all")
     for corruption, by_method in results.items():
         crt = by_method["crt"]["psnr"]
         assert crt >= by_method["identity"]["psnr"] + 1.0, (corruption, by_method)
