@@ -25,5 +25,6 @@ task_args=()
 for task in $TASKS; do task_args+=(--task "$task"); done
 rm -f "$OUT/results.json"
 exec "$VENV/bin/crt-eval" "${task_args[@]}" --episodes "$EPISODES" --seed 0 --size 120 --max-steps 200 \
-  --policy.path sim-bridge/checkpoints/metaworld-mt10near --camera-placement lerobot --model models/metaworld.onnx \
+  --policy.path sim-bridge/checkpoints/metaworld-mt10near --label crt_pixel_mt --camera-placement lerobot \
+  --model models/metaworld.onnx \
   --zenoh-port "$PORT" --out "$OUT" "$@"
