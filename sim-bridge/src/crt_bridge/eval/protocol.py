@@ -112,11 +112,6 @@ class Protocol:
     camera_placement: str | None = DEFAULT_PLACEMENT
     render_quality: str | None = None  # None: the simulator's default (crt_bridge.sim.make_simulator)
 
-    def scene_pool(self) -> list[Scene]:
-        """Every scene a task of this protocol may be given, in a fixed order: Meta-World's 50
-        variations of each seed, or LIBERO's init states of the protocol's purpose under each seed."""
-        return scene_pool(self.benchmark, self.purpose, self.scene_seeds)
-
     def conditions(self) -> list[Condition]:
         """The paper's twelve (clean, clean+crt, each corruption without and with the CRT), then,
         when ``gated``, every +crt condition again through the detect gate; a protocol with no CRT
@@ -131,7 +126,7 @@ class Protocol:
         """Every episode of every task, scenes distinct within a task."""
         planned = []
         for t_index, task in enumerate(self.tasks):
-            pool = self.scene_pool()
+            pool = scene_pool(self.benchmark, self.purpose, self.scene_seeds)
             random.Random(f"{self.scene_draw or self.name}/{task}").shuffle(pool)
             for e in range(self.episodes_per_task):
                 planned.append(PlannedEpisode(task, t_index * self.episodes_per_task + e, pool[e]))
@@ -139,6 +134,8 @@ class Protocol:
 
 
 def scene_pool(benchmark: str, purpose: str, seeds: list[int]) -> list[Scene]:
+    """Every scene a task may be given, in a fixed order: Meta-World's 50 variations of each seed,
+    or LIBERO's init states of the protocol's purpose under each seed."""
     per_seed = LIBERO_INIT_STATES[purpose] if benchmark == "libero" else range(VARIATIONS_PER_SEED)
     return [Scene(seed, v) for seed in seeds for v in per_seed]
 
@@ -211,7 +208,7 @@ def load(path: str | Path) -> Protocol:
         if camera_placement not in CAMERA_PLACEMENTS:
             raise ProtocolError(f"{path}: camera_placement must be one of {', '.join(CAMERA_PLACEMENTS)}, not "
                                 f"{camera_placement!r}")
-    cameras = _cameras(path, data, benchmark)
+    cameras = _cameras(path, data)
     render_quality = data.get("render_quality")
     if render_quality not in (None, *RENDER_QUALITIES):
         raise ProtocolError(f"{path}: render_quality must be one of {', '.join(RENDER_QUALITIES)}, not "
@@ -236,20 +233,26 @@ def load(path: str | Path) -> Protocol:
     )
 
 
-def _cameras(path: Path, data: dict, benchmark: str) -> list[str]:
-    """``camera = "x"`` or ``cameras = [...]``, not both; by default Meta-World's corner2 or
-    LIBERO's two."""
+def cameras_of(source: dict) -> list[str]:
+    """The cameras a protocol file names (``camera = "x"`` or ``cameras = [...]``), by default
+    Meta-World's corner2 or LIBERO's two: for the loader, and for reports reading a run's copy of
+    the file."""
+    if "cameras" in source:
+        return list(source["cameras"])
+    if "camera" in source:
+        return [source["camera"]]
+    return list(LIBERO_CAMERAS) if source.get("benchmark") == "libero" else ["corner2"]
+
+
+def _cameras(path: Path, data: dict) -> list[str]:
+    """:func:`cameras_of`, after checking that the file names camera or cameras, not both, well formed."""
     if "camera" in data and "cameras" in data:
         raise ProtocolError(f"{path}: name camera or cameras, not both")
-    if "cameras" in data:
-        cameras = data["cameras"]
-        if not isinstance(cameras, list) or not cameras or not all(isinstance(c, str) for c in cameras) \
-                or len(set(cameras)) != len(cameras):
-            raise ProtocolError(f"{path}: cameras must be a non-empty list of camera names without repeats, "
-                                f"not {cameras!r}")
-        return list(cameras)
-    if "camera" in data:
-        if not isinstance(data["camera"], str):
-            raise ProtocolError(f"{path}: camera must be a camera name, not {data['camera']!r}")
-        return [data["camera"]]
-    return list(LIBERO_CAMERAS) if benchmark == "libero" else ["corner2"]
+    cameras = data.get("cameras", [])
+    if "cameras" in data and (not isinstance(cameras, list) or not cameras
+                              or not all(isinstance(c, str) for c in cameras) or len(set(cameras)) != len(cameras)):
+        raise ProtocolError(f"{path}: cameras must be a non-empty list of camera names without repeats, "
+                            f"not {cameras!r}")
+    if "camera" in data and not isinstance(data["camera"], str):
+        raise ProtocolError(f"{path}: camera must be a camera name, not {data['camera']!r}")
+    return cameras_of(data)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from crt_bridge.eval.protocol import cameras_of
 from crt_bridge.eval.stats import paired, wilson
 
 ALPHA = 0.05
@@ -79,9 +80,7 @@ def markdown(results: dict) -> str:
         return "" if placement == "metaworld" else f" ({placement} camera placement)"
 
     protocol = results["protocol"]
-    default_cameras = ["agentview", "wrist"] if protocol.get("benchmark") == "libero" else ["corner2"]
-    cameras = ", ".join(f"`{c}`" for c in protocol.get("cameras", [protocol["camera"]] if "camera" in protocol
-                                                        else default_cameras))
+    cameras = ", ".join(f"`{c}`" for c in cameras_of(protocol))
     lines = [
         f"# {protocol['name']} ({protocol['purpose']} protocol)",
         "",
