@@ -136,8 +136,9 @@ corruptions = ["water-drops"]
 
 
 def test_a_libero_protocol_runs_its_dev_init_states_with_both_cameras(tmp_path, port, rust_bin):
-    """The LIBERO runner: scenes are the suite's dev init states, both cameras reach the bus, and
-    each +crt row pairs with its unrestored row by scene."""
+    """The LIBERO runner through the bus: every episode runs its steps without a lockstep timeout,
+    scenes are the suite's dev init states and look the same in every condition (so each +crt row
+    pairs with its unrestored row), and the table names the two cameras the simulator rendered."""
     from crt_bridge.sim.seeds import DEV_INIT_STATES
     from crt_bridge.vla.pixel_policy import random_checkpoint
 
