@@ -135,15 +135,22 @@ corruptions = ["water-drops"]
 """ + PINS
 
 
+# libero_10/0's instruction, as the suite states it (the policy is refused a task it does not know).
+LIBERO_TASK_0 = "put both the alphabet soup and the tomato sauce in the basket"
+
+
 def test_a_libero_protocol_runs_its_dev_init_states_with_both_cameras(tmp_path, port, rust_bin):
     """The LIBERO runner through the bus: every episode runs its steps without a lockstep timeout,
     scenes are the suite's dev init states and look the same in every condition (so each +crt row
-    pairs with its unrestored row), and the table names the two cameras the simulator rendered."""
+    pairs with its unrestored row), and the table names the two cameras the simulator rendered.
+    The policy reads both cameras, and crt-vla answers no frame that lacks one of them (a lockstep
+    timeout here), so every step answered is both images reaching the policy, restored ones too."""
     from crt_bridge.sim.seeds import DEV_INIT_STATES
-    from crt_bridge.vla.pixel_policy import random_checkpoint
+    from crt_bridge.vla.pixel_mt_policy import random_checkpoint
 
     policy = tmp_path / "policy"
-    random_checkpoint(policy, camera="agentview", size=64, seed=0, state_dim=8, action_dim=7)
+    random_checkpoint(policy, [LIBERO_TASK_0], camera=["agentview", "wrist"], size=64, seed=0, state_dim=8,
+                      action_dim=7)
     model = FIXTURES / "crt-tiny.onnx"
     protocol = tmp_path / "libero.toml"
     protocol.write_text(LIBERO_PROTOCOL.format(policy=policy, policy_sha=directory_sha256(policy), model=model,

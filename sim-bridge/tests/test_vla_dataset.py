@@ -81,11 +81,11 @@ def test_the_dataset_round_trips_through_lerobots_loader(tmp_path):
         np.testing.assert_array_equal(images.numpy(), np.stack([e.images[camera][s] for e, s in frames]))
 
     # The training path reads the same frames (its own task order: sorted instructions).
-    arrays = load_training_arrays(root, camera="gripperPOV")
-    assert arrays.instructions == ["drawer close", "reach"] and arrays.camera == "gripperPOV"
+    arrays = load_training_arrays(root, cameras=["gripperPOV"])
+    assert arrays.instructions == ["drawer close", "reach"] and arrays.cameras == ("gripperPOV",)
     assert [arrays.instructions[t] for t in arrays.task_ids] == tasks
-    np.testing.assert_array_equal(arrays.images.transpose(0, 2, 3, 1), np.stack([e.images["gripperPOV"][s]
-                                                                                 for e, s in frames]))
+    np.testing.assert_array_equal(arrays.images["gripperPOV"].transpose(0, 2, 3, 1),
+                                  np.stack([e.images["gripperPOV"][s] for e, s in frames]))
     np.testing.assert_array_equal(arrays.actions, got["action"].numpy())
     np.testing.assert_array_equal(arrays.episodes, got["episode_index"].numpy())
 
@@ -108,7 +108,8 @@ def test_datasets_given_together_are_read_as_one_data_set(tmp_path):
     assert arrays.instructions == ["coffee pull", "reach"]
     assert [arrays.instructions[t] for t in arrays.task_ids] == [episode.instruction for episode, _ in frames]
     assert arrays.episodes.tolist() == [0, 0, 0, 1, 1, 2, 2, 2, 2, 3]
-    np.testing.assert_array_equal(arrays.images.transpose(0, 2, 3, 1),
+    assert list(arrays.images) == ["corner2"]  # the first camera, by default
+    np.testing.assert_array_equal(arrays.images["corner2"].transpose(0, 2, 3, 1),
                                   np.stack([e.images["corner2"][s] for e, s in frames]))
     np.testing.assert_array_equal(arrays.actions, np.stack([e.actions[s] for e, s in frames]))
     assert [d["episodes"] for d in arrays.meta["datasets"]] == [2, 2] and arrays.meta["root"] == [str(r) for r in roots]

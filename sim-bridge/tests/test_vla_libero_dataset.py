@@ -151,10 +151,11 @@ def test_a_libero_collection_round_trips_through_lerobot_and_resumes(gl, tmp_pat
 
     # The training path reads the folder: agentview by default, 8 + 7 floats, the instruction.
     arrays = load_training_arrays(out)
-    assert (arrays.camera, arrays.size, arrays.instructions) == ("agentview", 64, [INSTRUCTION])
+    assert (arrays.cameras, arrays.size, arrays.instructions) == (("agentview",), 64, [INSTRUCTION])
     assert arrays.states.shape == (10, 8) and arrays.actions.shape == (10, 7)
-    np.testing.assert_array_equal(arrays.images, got["observation.images.agentview"].mul(255).round().byte().numpy())
-    assert load_training_arrays(out, camera="wrist").camera == "wrist"
+    np.testing.assert_array_equal(arrays.images["agentview"],
+                                  got["observation.images.agentview"].mul(255).round().byte().numpy())
+    assert load_training_arrays(out, cameras=["wrist"]).cameras == ("wrist",)
 
 
 def test_a_full_expert_episode_is_kept(gl, tmp_path):
@@ -255,27 +256,35 @@ def test_a_stopped_per_task_collection_carries_on_and_refuses_other_settings(tmp
 def test_training_reads_a_per_task_folder_as_one_data_set(tmp_path):
     out = tmp_path / "demos"
     write_tasks(out, two_episodes)
-    arrays = load_training_arrays(out, camera="wrist")
+    arrays = load_training_arrays(out, cameras=["wrist", "agentview"])
     written = two_episodes("libero_10/5") + two_episodes("libero_10/0")  # the collection's task order
     frames = [(episode, step) for episode in written for step in range(episode.steps)]
     # Each dataset numbers its episodes from 0: one after the other here. One sorted vocabulary.
     assert arrays.episodes.tolist() == [i for i, episode in enumerate(written) for _ in range(episode.steps)]
     assert arrays.instructions == sorted(TASKS.values())
     assert [arrays.instructions[t] for t in arrays.task_ids] == [episode.instruction for episode, _ in frames]
-    np.testing.assert_array_equal(arrays.images.transpose(0, 2, 3, 1),
-                                  np.stack([episode.images["wrist"][step] for episode, step in frames]))
+    assert arrays.cameras == ("wrist", "agentview")  # in the order asked for
+    for camera in CAMERAS:
+        np.testing.assert_array_equal(arrays.images[camera].transpose(0, 2, 3, 1),
+                                      np.stack([episode.images[camera][step] for episode, step in frames]))
     np.testing.assert_array_equal(arrays.states, np.stack([episode.states[step] for episode, step in frames]))
     np.testing.assert_array_equal(arrays.actions, np.stack([episode.actions[step] for episode, step in frames]))
     assert [d["episodes"] for d in arrays.meta["datasets"]] == [2, 2] and arrays.meta["episodes"] == 4
 
-    # crt-vla-train trains crt_pixel_mt on it, with LIBERO's widths.
+    # crt-vla-train trains crt_pixel_mt on it, with LIBERO's widths and both cameras.
     policy = tmp_path / "policy"
     assert train.main([str(out), "--out", str(policy), "--epochs", "1", "--batch-size", "4", "--threads", "1",
-                       "--channels", "8", "8", "8", "8", "--camera", "wrist"]) == 0
+                       "--channels", "8", "8", "8", "8", "--camera", "agentview", "--camera", "wrist"]) == 0
     config = json.loads((policy / "config.json").read_text())
     assert config["input_features"]["observation.state"]["shape"] == [8]
     assert config["output_features"]["action"]["shape"] == [7]
-    assert "observation.images.wrist" in config["input_features"]
+    assert [k for k in config["input_features"] if k.startswith("observation.images.")] == [
+        "observation.images.agentview", "observation.images.wrist"]
+    # A camera the data does not hold is refused, naming the ones it does.
+    with pytest.raises(ValueError, match="has no observation.images.corner2; its cameras are"):
+        load_training_arrays(out, cameras=["agentview", "corner2"])
+    with pytest.raises(ValueError, match="named twice"):
+        load_training_arrays(out, cameras=["wrist", "wrist"])
 
 
 def test_a_libero_collection_records_its_renderer_so_another_one_cannot_resume_it():

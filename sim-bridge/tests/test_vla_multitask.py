@@ -6,6 +6,7 @@ a run stopped and resumed ends with the same weights as one that never stopped. 
 ``crt_pixel`` still trains from npz folders."""
 
 import json
+from pathlib import Path
 
 import datasets
 import numpy as np
@@ -26,6 +27,7 @@ from crt_bridge.vla.policy import Actor, load_policy
 
 SIZE = 32
 INSTRUCTIONS = ["reach", "drawer close", "push"]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(autouse=True)
@@ -94,6 +96,48 @@ def test_a_saved_policy_reloads_and_acts_identically_and_listens_to_the_instruct
                                      "observation.state": torch.zeros(1, 4)})
     with pytest.raises(ValueError, match="needs the instructions"):
         default_config("corner2", SIZE, [])
+
+
+LIBERO_CAMERAS = ["agentview", "wrist"]
+
+
+def libero_frame(images: dict[str, np.ndarray], seed: int = 0):
+    return build_frame(task="libero_10/0", instruction="reach", episode=0, step=0, seed=0, images=images,
+                       state=np.random.default_rng(seed).normal(size=9).astype(np.float32))
+
+
+def test_a_two_camera_policy_acts_on_both_images_of_a_libero_frame(tmp_path):
+    """LIBERO's policy reads agentview and wrist: after a save and a reload through crt-vla's path,
+    changing either camera's image changes the action, so both reach the network; a frame without
+    one of them is refused."""
+    from crt_bridge.vla.pixel_mt_policy import random_checkpoint
+
+    random_checkpoint(tmp_path / "policy", ["reach"], camera=LIBERO_CAMERAS, size=SIZE, seed=3, state_dim=8,
+                      action_dim=7)
+    loaded = load_policy(str(tmp_path / "policy"))
+    assert list(loaded.policy.config.image_features) == [f"observation.images.{c}" for c in LIBERO_CAMERAS]
+    actor = Actor(loaded)
+    rng = np.random.default_rng(0)
+    images = {camera: rng.integers(0, 256, (SIZE, SIZE, 3), dtype=np.uint8) for camera in LIBERO_CAMERAS}
+    action = actor.act(libero_frame(images))
+    assert action.shape == (7,)
+    for camera in LIBERO_CAMERAS:
+        other = dict(images, **{camera: rng.integers(0, 256, (SIZE, SIZE, 3), dtype=np.uint8)})
+        assert float(np.abs(actor.act(libero_frame(other)) - action).max()) > 1e-4, f"{camera} is not read"
+    with pytest.raises(FeatureMappingError, match="wrist"):
+        actor.act(libero_frame({"agentview": images["agentview"]}))
+
+
+def test_the_committed_one_camera_checkpoints_load_weight_for_weight():
+    """The network grew a camera count; a one-camera checkpoint's weights still fill it exactly (no
+    key missing or left over: LeRobot's own loader is not strict)."""
+    from safetensors.torch import load_file
+
+    for name in ("metaworld-mt10near", "metaworld-mt10near-twin"):
+        root = REPO / "sim-bridge" / "checkpoints" / name
+        policy = load_policy(str(root)).policy
+        assert type(policy) is CrtPixelMtPolicy
+        policy.load_state_dict(load_file(str(root / "model.safetensors")), strict=True)  # raises on a mismatch
 
 
 def test_lerobots_factory_finds_the_type_as_a_plugin():

@@ -290,22 +290,24 @@ def finished_task_roots(out: Path) -> list[Path]:
 
 @dataclass
 class TrainingArrays:
-    """A dataset in memory: per frame the image (uint8 ``[N, 3, H, W]``), state, action, episode
-    index and task (an index into ``instructions``)."""
+    """A dataset in memory: per frame each camera's image (``images[camera]``, uint8 ``[N, 3, H, W]``,
+    the cameras in the order asked for), state, action, episode index and task (an index into
+    ``instructions``)."""
 
-    images: np.ndarray
+    images: dict[str, np.ndarray]
     states: np.ndarray
     actions: np.ndarray
     episodes: np.ndarray
     task_ids: np.ndarray
     instructions: list[str]
-    camera: str
+    cameras: tuple[str, ...]
     size: int
     meta: dict
 
 
-def load_training_arrays(root: Path | list[Path], camera: str | None = None, batch: int = 2048) -> TrainingArrays:
-    """Opens ``root`` with ``LeRobotDataset`` and decodes its frames once: the image of ``camera``
+def load_training_arrays(root: Path | list[Path], cameras: list[str] | None = None,
+                         batch: int = 2048) -> TrainingArrays:
+    """Opens ``root`` with ``LeRobotDataset`` and decodes its frames once: the images of ``cameras``
     (default: the dataset's first camera, the collector's first ``--camera``), ``observation.state``,
     ``action``, episode and task.
 
@@ -327,18 +329,21 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
         raise ValueError(f"{[str(s) for s in sources]} mix Meta-World camera placements {sorted(placements)}: one "
                          "policy learns one view")
     datasets = [_open_dataset(path) for path in roots]
-    camera, key, size = _image_key(datasets, roots, camera)
+    cameras, size = _image_keys(datasets, roots, cameras)
+    keys = [f"{IMAGE_PREFIX}{camera}" for camera in cameras]
     widths = {(d.meta.features[STATE_KEY]["shape"][0], d.meta.features[ACTION_KEY]["shape"][0]) for d in datasets}
     if len(widths) != 1:
         raise ValueError(f"{root}: its datasets differ in state or action width {sorted(widths)}")
     by_index = [_instructions_by_index(dataset) for dataset in datasets]
     instructions = sorted({name for names in by_index for name in names.values()})
     n = sum(len(dataset.hf_dataset) for dataset in datasets)
-    images = np.empty((n, 3, size, size), dtype=np.uint8)
+    images = {camera: np.empty((n, 3, size, size), dtype=np.uint8) for camera in cameras}
     parts: dict[str, list[np.ndarray]] = {STATE_KEY: [], ACTION_KEY: [], "episode_index": [], "task_index": []}
     start = episode_offset = 0
     for dataset, names in zip(datasets, by_index, strict=True):
-        columns = _decode_into(dataset, key, images[start:start + len(dataset.hf_dataset)], batch)
+        end = start + len(dataset.hf_dataset)
+        into = {key: images[camera][start:end] for key, camera in zip(keys, cameras, strict=True)}
+        columns = _decode_into(dataset, into, batch)
         ours = np.zeros(max(names) + 1, dtype=np.int64)  # the dataset's task_index -> ours (sorted)
         for index, name in names.items():
             ours[index] = instructions.index(name)
@@ -346,12 +351,12 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
         parts[ACTION_KEY].append(columns[ACTION_KEY])
         parts["episode_index"].append(columns["episode_index"].astype(np.int64) + episode_offset)
         parts["task_index"].append(ours[columns["task_index"].astype(np.int64)])
-        start += len(dataset.hf_dataset)
+        start = end
         episode_offset += dataset.meta.total_episodes
     for collect in filter(None, collects):
         collect.pop("episode_log", None)
     meta = {"root": str(sources[0]) if len(sources) == 1 else [str(source) for source in sources],
-            "repo_id": datasets[0].repo_id, "frames": n, "episodes": episode_offset, "camera": camera,
+            "repo_id": datasets[0].repo_id, "frames": n, "episodes": episode_offset, "cameras": list(cameras),
             "size": size, "collect": collects[0] if len(sources) == 1 else collects}
     if placements:
         meta["camera_placement"] = placements.pop()
@@ -362,7 +367,7 @@ def load_training_arrays(root: Path | list[Path], camera: str | None = None, bat
     return TrainingArrays(images, np.concatenate(parts[STATE_KEY]).astype(np.float32),
                           np.concatenate(parts[ACTION_KEY]).astype(np.float32),
                           np.concatenate(parts["episode_index"]), np.concatenate(parts["task_index"]),
-                          instructions, camera, size, meta)
+                          instructions, cameras, size, meta)
 
 
 def camera_placements_of(collects: list[dict | None]) -> set[str]:
@@ -389,25 +394,29 @@ def _open_dataset(root: Path):
     return LeRobotDataset(info.get("repo_id", "crt/local"), root=root)
 
 
-def _image_key(datasets: list, roots: list[Path], camera: str | None) -> tuple[str, str, int]:
-    """The camera (default: the first dataset's first), its feature key and its (square) size, the
-    same in every dataset."""
+def _image_keys(datasets: list, roots: list[Path], cameras: list[str] | None) -> tuple[tuple[str, ...], int]:
+    """The cameras (default: the first dataset's first) and their (square) size, one size for all
+    of them in every dataset."""
     shapes = set()
     for dataset, root in zip(datasets, roots, strict=True):
         image_keys = dataset.meta.image_keys
         if not image_keys:
             raise ValueError(f"{root} has no image feature")
-        camera = camera or image_keys[0][len(IMAGE_PREFIX):]
-        key = f"{IMAGE_PREFIX}{camera}"
-        if key not in image_keys:
-            raise ValueError(f"{root} has no {key}; its cameras are {image_keys}")
-        shapes.add(tuple(dataset.meta.features[key]["shape"]))
+        cameras = cameras or [image_keys[0][len(IMAGE_PREFIX):]]
+        for camera in cameras:
+            key = f"{IMAGE_PREFIX}{camera}"
+            if key not in image_keys:
+                raise ValueError(f"{root} has no {key}; its cameras are {image_keys}")
+            shapes.add(tuple(dataset.meta.features[key]["shape"]))
+    if len(set(cameras)) != len(cameras):
+        raise ValueError(f"a camera is named twice: {list(cameras)}")
     if len(shapes) != 1:
-        raise ValueError(f"the datasets' {key} differ in shape: {sorted(shapes)}")
+        raise ValueError(f"the images of {list(cameras)} differ in shape across the datasets: {sorted(shapes)}; "
+                         "the pixel policies take one size")
     height, width, _ = shapes.pop()
     if height != width:
-        raise ValueError(f"{key} is {height}x{width}; the pixel policies take square images")
-    return camera, key, height
+        raise ValueError(f"the images are {height}x{width}; the pixel policies take square images")
+    return tuple(cameras), height
 
 
 def _instructions_by_index(dataset) -> dict[int, str]:
@@ -415,15 +424,16 @@ def _instructions_by_index(dataset) -> dict[int, str]:
     return {int(index): str(name) for name, index in zip(tasks.index, tasks["task_index"], strict=True)}
 
 
-def _decode_into(dataset, key: str, images: np.ndarray, batch: int) -> dict[str, np.ndarray]:
-    """Decodes ``dataset``'s frames in batches: ``key``'s images into ``images`` (``[N, 3, H, W]``),
-    the other columns returned."""
+def _decode_into(dataset, images: dict[str, np.ndarray], batch: int) -> dict[str, np.ndarray]:
+    """Decodes ``dataset``'s frames in batches: each image key's images into ``images[key]``
+    (``[N, 3, H, W]``), the other columns returned."""
     names = (STATE_KEY, ACTION_KEY, "episode_index", "task_index")
-    columns = dataset.hf_dataset.with_format("numpy", columns=[key, *names])
+    columns = dataset.hf_dataset.with_format("numpy", columns=[*images, *names])
     parts: dict[str, list[np.ndarray]] = {name: [] for name in names}
     for start in range(0, len(columns), batch):
         rows = columns[start:start + batch]
-        images[start:start + len(rows[ACTION_KEY])] = np.asarray(rows[key]).transpose(0, 3, 1, 2)
+        for key, out in images.items():
+            out[start:start + len(rows[ACTION_KEY])] = np.asarray(rows[key]).transpose(0, 3, 1, 2)
         for name in names:
             parts[name].append(np.asarray(rows[name]))
     return {name: np.concatenate(values) for name, values in parts.items()}

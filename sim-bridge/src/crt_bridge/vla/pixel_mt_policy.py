@@ -5,14 +5,18 @@ passes with a batch, the frame's ``instruction`` on the bus) picks a learned tas
 vocabulary saved in the config (``instructions``, sorted); an instruction outside it is an
 :class:`UnknownInstruction` error, never a silent default. Everything else is ``crt_pixel``'s
 (:mod:`crt_bridge.vla.pixel_policy`): the same LeRobot config / policy / processor plumbing, the
-same inputs (one camera image, Meta-World's 4-float proprioception), the same random-shift
-augmentation, the same spatial soft-argmax keypoints and ``tanh`` head. What differs:
+same proprioception, the same random-shift augmentation, the same spatial soft-argmax keypoints and
+``tanh`` head. What differs:
 
 - **Task conditioning, twice.** FiLM (Perez et al. 2018) after every conv block's GroupNorm:
   ``x * (1 + gamma(task)) + beta(task)``, initialised to the identity, so each task can pick which
   feature maps (and so which keypoints) matter: a drawer handle, a window handle, a puck. And the
   embedding again at the head, beside the keypoints and the state.
 - **Capacity for ten tasks:** wider conv stem (32-64-96-128 channels, 128 keypoints) and head (512).
+- **One camera or several** (LIBERO's agentview and wrist): one conv stem sees each camera's image
+  (the same weights, as ACT's backbone does), and the head reads every camera's keypoints, in the
+  order of the config's image features. With one camera it is the network the Meta-World
+  checkpoints hold, weight for weight.
 
 Not here (yet): action chunking; the head predicts one action per frame, as ``crt_pixel`` does.
 """
@@ -61,6 +65,15 @@ class CrtPixelMtConfig(CrtPixelConfig):
         if len(set(self.instructions)) != len(self.instructions):
             raise ValueError(f"config.instructions has duplicates: {list(self.instructions)}")
 
+    def validate_features(self) -> None:
+        if not self.image_features:
+            raise ValueError("crt_pixel_mt needs at least one image feature")
+        shapes = {feature.shape for feature in self.image_features.values()}
+        if len(shapes) != 1:
+            raise ValueError(f"crt_pixel_mt's cameras share one image size; got {sorted(shapes)}")
+        if self.robot_state_feature is None or self.action_feature is None:
+            raise ValueError("crt_pixel_mt needs observation.state and action features")
+
 
 def make_crt_pixel_mt_pre_post_processors(config: CrtPixelMtConfig, dataset_stats=None):
     """``crt_pixel``'s pipelines (the ``task`` string passes through them untouched); named so
@@ -69,7 +82,7 @@ def make_crt_pixel_mt_pre_post_processors(config: CrtPixelMtConfig, dataset_stat
 
 
 class PixelMtNet(nn.Module):
-    def __init__(self, config: CrtPixelMtConfig, state_dim: int, action_dim: int):
+    def __init__(self, config: CrtPixelMtConfig, state_dim: int, action_dim: int, cameras: int = 1):
         super().__init__()
         self.embedding = nn.Embedding(len(config.instructions), config.task_dim)
         self.convs, self.norms, self.films = nn.ModuleList(), nn.ModuleList(), nn.ModuleList()
@@ -84,21 +97,25 @@ class PixelMtNet(nn.Module):
             self.films.append(film)
             c_in = c_out
         self.head = nn.Sequential(
-            nn.Linear(2 * c_in + state_dim + config.task_dim, config.hidden), nn.GELU(),
+            nn.Linear(cameras * 2 * c_in + state_dim + config.task_dim, config.hidden), nn.GELU(),
             nn.Linear(config.hidden, config.hidden), nn.GELU(),
             nn.Linear(config.hidden, action_dim),
         )
 
-    def forward(self, image: Tensor, state: Tensor, task: Tensor) -> Tensor:
+    def forward(self, images: list[Tensor], state: Tensor, task: Tensor) -> Tensor:
+        """``images``: one ``[B, 3, H, W]`` per camera; they go through the stem as one batch."""
         embedding = self.embedding(task)
-        x = (image - 0.5) / 0.25
+        cameras, batch = len(images), state.shape[0]
+        x = (torch.cat(images) - 0.5) / 0.25
+        stem_embedding = embedding.repeat(cameras, 1)
         last = len(self.convs) - 1
         for i, (conv, norm, film) in enumerate(zip(self.convs, self.norms, self.films, strict=True)):
-            gamma, beta = film(embedding)[:, :, None, None].chunk(2, dim=1)
+            gamma, beta = film(stem_embedding)[:, :, None, None].chunk(2, dim=1)
             x = norm(conv(x)) * (1 + gamma) + beta
             if i != last:  # keypoints from the last block's raw (conditioned) logits
                 x = F.gelu(x)
-        keypoints = spatial_soft_argmax(x)
+        # [cameras * B, 2C] -> [B, cameras * 2C]: each sample's cameras side by side.
+        keypoints = spatial_soft_argmax(x).view(cameras, batch, -1).transpose(0, 1).reshape(batch, -1)
         return torch.tanh(self.head(torch.cat([keypoints, state, embedding], dim=1)))
 
 
@@ -109,9 +126,10 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
     def __init__(self, config: CrtPixelMtConfig, **kwargs: Any):
         super().__init__(config)
         config.validate_features()
-        self.image_key = next(iter(config.image_features))
+        self.image_keys = list(config.image_features)
         self._index = {instruction: i for i, instruction in enumerate(config.instructions)}
-        self.net = PixelMtNet(config, config.robot_state_feature.shape[0], config.action_feature.shape[0])
+        self.net = PixelMtNet(config, config.robot_state_feature.shape[0], config.action_feature.shape[0],
+                              cameras=len(self.image_keys))
 
     def task_indices(self, tasks: list[str] | str | None, batch_size: int) -> Tensor:
         """The embedding rows of a batch's instructions; :class:`UnknownInstruction` for one the
@@ -132,9 +150,9 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Stateless (one observation, one action): nothing is carried across steps."""
 
-    def _predict(self, batch: dict[str, Any], image: Tensor | None = None) -> Tensor:
-        image = batch[self.image_key] if image is None else image
-        return self.net(image, batch[OBS_STATE], self.task_indices(batch.get("task"), image.shape[0]))
+    def _predict(self, batch: dict[str, Any], images: list[Tensor] | None = None) -> Tensor:
+        images = [batch[key] for key in self.image_keys] if images is None else images
+        return self.net(images, batch[OBS_STATE], self.task_indices(batch.get("task"), images[0].shape[0]))
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
@@ -148,10 +166,10 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Any]) -> tuple[Tensor, dict]:
         """MSE on the expert's action; the batch names each sample's task by its instruction
         (``task``, a list of strings, as LeRobot's loader gives it)."""
-        image = batch[self.image_key]
-        if self.training:
-            image = random_shift(image, self.config.shift_pixels)
-        pred = self._predict(batch, image)
+        images = [batch[key] for key in self.image_keys]
+        if self.training:  # each camera shifted on its own
+            images = [random_shift(image, self.config.shift_pixels) for image in images]
+        pred = self._predict(batch, images)
         target = batch[ACTION]
         if target.ndim == 3:
             target = target[:, 0]
@@ -159,12 +177,15 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
         return loss, {"l1": (pred - target).abs().mean().item()}
 
 
-def default_config(camera: str, size: int, instructions: list[str], state_dim: int = 4, action_dim: int = 4,
-                   **kwargs) -> CrtPixelMtConfig:
+def default_config(cameras: str | list[str], size: int, instructions: list[str], state_dim: int = 4,
+                   action_dim: int = 4, **kwargs) -> CrtPixelMtConfig:
+    """The config for ``cameras`` (one name or several, each a ``size``² image, in this order)."""
+    cameras = [cameras] if isinstance(cameras, str) else list(cameras)
     return CrtPixelMtConfig(
         device="cpu",
         input_features={
-            f"observation.images.{camera}": PolicyFeature(type=FeatureType.VISUAL, shape=(3, size, size)),
+            **{f"observation.images.{camera}": PolicyFeature(type=FeatureType.VISUAL, shape=(3, size, size))
+               for camera in cameras},
             OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(state_dim,)),
         },
         output_features={ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,))},
@@ -174,12 +195,13 @@ def default_config(camera: str, size: int, instructions: list[str], state_dim: i
     )
 
 
-def random_checkpoint(out, instructions: list[str], *, camera: str = "corner2", size: int = 120, seed: int = 0,
-                      **kwargs) -> None:
-    """A seeded, untrained checkpoint with unit statistics, for tests of the loading path and the bus."""
+def random_checkpoint(out, instructions: list[str], *, camera: str | list[str] = "corner2", size: int = 120,
+                      seed: int = 0, state_dim: int = 4, action_dim: int = 4, **kwargs) -> None:
+    """A seeded, untrained checkpoint with unit statistics, for tests of the loading path and the bus
+    (LIBERO's shape: ``camera=["agentview", "wrist"], state_dim=8, action_dim=7``)."""
     torch.manual_seed(seed)
-    config = default_config(camera, size, instructions, **kwargs)
+    config = default_config(camera, size, instructions, state_dim=state_dim, action_dim=action_dim, **kwargs)
     policy = CrtPixelMtPolicy(config)
-    stats = {OBS_STATE: {"mean": torch.zeros(4), "std": torch.ones(4)},
-             ACTION: {"mean": torch.zeros(4), "std": torch.ones(4)}}
+    stats = {OBS_STATE: {"mean": torch.zeros(state_dim), "std": torch.ones(state_dim)},
+             ACTION: {"mean": torch.zeros(action_dim), "std": torch.ones(action_dim)}}
     save_checkpoint(policy, *make_crt_pixel_mt_pre_post_processors(config, stats), out)

@@ -14,8 +14,9 @@
 
 The data picks the policy: npz folders train ``crt_pixel``, a LeRobotDataset (read through
 ``LeRobotDataset``, :mod:`crt_bridge.vla.dataset`), or a ``crt-vla-collect --per-task`` folder of
-them, trains ``crt_pixel_mt`` on its instructions, seeing one camera (``--camera``, default the
-dataset's first), with the data's state and action widths (Meta-World 4 and 4, LIBERO 8 and 7).
+them, trains ``crt_pixel_mt`` on its instructions, seeing the cameras named (``--camera``, repeatable,
+default the dataset's first; LIBERO's policy sees agentview and wrist), with the data's state and
+action widths (Meta-World 4 and 4, LIBERO 8 and 7).
 
 One loop a reader holds in their head: load the arrays, hold out whole episodes per task for
 validation (``--val-fraction``), compute the state statistics on the training episodes (the
@@ -48,16 +49,17 @@ RUN_SETTINGS = ("epochs", "batch_size", "lr", "seed", "val_fraction", "channels"
 
 @dataclass
 class Samples:
-    """Training data in memory: uint8 images [N, 3, H, W], states, actions, a run-wide episode id
-    per sample, and (multi-task data) the sample's instruction as an index into ``instructions``."""
+    """Training data in memory: per camera uint8 images [N, 3, H, W], states, actions, a run-wide
+    episode id per sample, and (multi-task data) the sample's instruction as an index into
+    ``instructions``."""
 
-    images: np.ndarray
+    images: dict[str, np.ndarray]
     states: np.ndarray
     actions: np.ndarray
     episodes: np.ndarray
     task_ids: np.ndarray | None
     instructions: list[str] | None
-    camera: str
+    cameras: tuple[str, ...]
     size: int
     meta: dict
 
@@ -74,25 +76,25 @@ def load_npz(folders: list[Path]) -> Samples:
     episodes = np.concatenate([p["episode"].astype(np.int64) + off for p, off in zip(parts, offsets, strict=True)])
     meta = {**metas[0], "seeds": [m["seed"] for m in metas], "tasks": [t for m in metas for t in m["tasks"]]}
     images = np.concatenate([p["image"] for p in parts]).transpose(0, 3, 1, 2)
-    return Samples(np.ascontiguousarray(images), np.concatenate([p["state"] for p in parts]),
-                   np.concatenate([p["action"] for p in parts]), episodes, None, None, meta["camera"],
+    return Samples({meta["camera"]: np.ascontiguousarray(images)}, np.concatenate([p["state"] for p in parts]),
+                   np.concatenate([p["action"] for p in parts]), episodes, None, None, (meta["camera"],),
                    int(meta["size"]), meta)
 
 
-def load_data(paths: list[Path], camera: str | None = None) -> Samples:
+def load_data(paths: list[Path], cameras: list[str] | None = None) -> Samples:
     """npz folders, or LeRobotDatasets and ``crt-vla-collect --per-task`` folders of them (read as
-    one data set), whose ``camera`` (default: the first's first) the policy sees."""
+    one data set), whose ``cameras`` (default: the first's first) the policy sees."""
     from crt_bridge.vla.dataset import is_lerobot_dataset, is_per_task_collection, load_training_arrays
 
     lerobot = [is_lerobot_dataset(path) or is_per_task_collection(path) for path in paths]
     if not any(lerobot):
-        if camera:
-            raise ValueError("--camera picks a LeRobotDataset's camera; an npz folder holds one")
+        if cameras:
+            raise ValueError("--camera picks a LeRobotDataset's cameras; an npz folder holds one")
         return load_npz(paths)
     if not all(lerobot):
         raise ValueError("give LeRobotDatasets and per-task folders, or only crt-vla-collect npz folders, not both")
-    a = load_training_arrays(list(paths), camera)
-    return Samples(a.images, a.states, a.actions, a.episodes, a.task_ids, a.instructions, a.camera, a.size, a.meta)
+    a = load_training_arrays(list(paths), cameras)
+    return Samples(a.images, a.states, a.actions, a.episodes, a.task_ids, a.instructions, a.cameras, a.size, a.meta)
 
 
 def split_episodes(samples: Samples, fraction: float, seed: int) -> list[int]:
@@ -115,8 +117,8 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="crt-vla-train", description=__doc__.split("\n\n")[0])
     p.add_argument("data", type=Path, nargs="+",
                    help="crt-vla-collect npz folders, or LeRobotDataset roots and --per-task folders (one data set)")
-    p.add_argument("--camera", help="a LeRobotDataset's camera the policy sees (default: its first: corner2, "
-                   "agentview); one camera per policy for now")
+    p.add_argument("--camera", action="append", help="a LeRobotDataset's camera the policy sees, repeatable "
+                   "(default: its first: corner2, agentview; LIBERO: --camera agentview --camera wrist)")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--epochs", type=int, default=14, help="of the cosine schedule (a resumed run keeps it)")
     p.add_argument("--batch-size", type=int, default=64)
@@ -145,8 +147,9 @@ def run_settings(args, samples: Samples, held_out: list[int]) -> dict:
                 "data": [str(path.resolve()) for path in args.data], "samples": len(samples.actions),
                 "held_out_episodes": held_out}
     if args.camera:
-        # Only when named, so a run started before --camera existed still resumes.
-        settings["camera"] = args.camera
+        # Only when named, so a run started before --camera existed still resumes; one camera by its
+        # name, as runs from before several cameras were possible recorded it.
+        settings["camera"] = args.camera[0] if len(args.camera) == 1 else args.camera
     if args.corrupt_share:
         # Likewise only for a twin.
         settings["corrupt_share"] = str(args.corrupt_share)
@@ -192,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
                   + ", ".join(f"{k} {before.get(k)!r} -> {settings.get(k)!r}" for k in differ), file=sys.stderr)
             return 2
 
-    images = torch.from_numpy(samples.images)  # uint8 [N,3,H,W]
+    images = {camera: torch.from_numpy(array) for camera, array in samples.images.items()}  # uint8 [N,3,H,W]
     states = torch.from_numpy(samples.states)
     actions = torch.from_numpy(samples.actions)
     train_states, train_actions = states[train_idx], actions[train_idx]
@@ -204,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if multitask:
         extra = {"channels": tuple(args.channels)} if args.channels else {}
-        config = pixel_mt_policy.default_config(samples.camera, samples.size, samples.instructions, lr=args.lr,
+        config = pixel_mt_policy.default_config(list(samples.cameras), samples.size, samples.instructions, lr=args.lr,
                                                 state_dim=samples.states.shape[1],
                                                 action_dim=samples.actions.shape[1], **extra)
         policy = pixel_mt_policy.CrtPixelMtPolicy(config)
@@ -213,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.channels:
             print("crt-vla-train: --channels is crt_pixel_mt's (LeRobotDataset data)", file=sys.stderr)
             return 2
-        config = pixel_policy.default_config(samples.camera, samples.size, lr=args.lr)
+        config = pixel_policy.default_config(samples.cameras[0], samples.size, lr=args.lr)
         policy = pixel_policy.CrtPixelPolicy(config)
         preprocessor, postprocessor = pixel_policy.make_crt_pixel_pre_post_processors(config, stats)
     if args.init or args.resume:
@@ -236,7 +239,6 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(first_epoch - 1):  # the epoch orders drawn so far
             torch.randperm(n, generator=generator)
     state_mean, state_std = stats["observation.state"]["mean"], stats["observation.state"]["std"]
-    image_key = f"observation.images.{samples.camera}"
     task_ids = torch.from_numpy(samples.task_ids) if multitask else None
 
     corrupted = None
@@ -246,22 +248,29 @@ def main(argv: list[str] | None = None) -> int:
         if not 0.0 < args.corrupt_share <= 1.0:
             print(f"crt-vla-train: --corrupt-share {args.corrupt_share} is outside (0, 1]", file=sys.stderr)
             return 2
-        frames = augment.Frames(samples.images, samples.episodes,
-                                samples.task_ids if multitask else np.zeros(len(samples.episodes), np.int64),
-                                samples.camera)
-        try:
-            corrupted = augment.corrupted_copy(frames, args.out / "augment", seed=args.corruption_seed)
-        except augment.StaleCopy as err:
-            print(f"crt-vla-train: {err}", file=sys.stderr)
-            return 2
+        task_of_frame = samples.task_ids if multitask else np.zeros(len(samples.episodes), np.int64)
+        corrupted = {}
+        for camera in samples.cameras:
+            # One camera's copy where runs from before several cameras kept it, OUT/augment/.
+            folder = args.out / "augment" / (camera if len(samples.cameras) > 1 else "")
+            try:
+                corrupted[camera] = augment.corrupted_copy(
+                    augment.Frames(samples.images[camera], samples.episodes, task_of_frame, camera), folder,
+                    seed=args.corruption_seed)
+            except augment.StaleCopy as err:
+                print(f"crt-vla-train: {err}", file=sys.stderr)
+                return 2
 
     def batch_of(idx, pixels=None):
-        pixels = images[idx] if pixels is None else torch.from_numpy(pixels)
+        """``pixels``: per camera the batch's uint8 images, when not the clean ones (the twin's)."""
         batch = {
-            image_key: (pixels.float() / 255.0).contiguous(memory_format=torch.channels_last),
             "observation.state": (states[idx] - state_mean) / state_std,
             "action": actions[idx],
         }
+        for camera in samples.cameras:
+            chosen = images[camera][idx] if pixels is None else torch.from_numpy(pixels[camera])
+            batch[f"observation.images.{camera}"] = (chosen.float() / 255.0).contiguous(
+                memory_format=torch.channels_last)
         if multitask:
             batch["task"] = [samples.instructions[i] for i in task_ids[idx].tolist()]
         return batch
@@ -288,8 +297,12 @@ def main(argv: list[str] | None = None) -> int:
             idx = order[i * args.batch_size : (i + 1) * args.batch_size]
             pixels = None
             if corrupted is not None:
-                pixels = augment.mix(samples.images, corrupted, idx.numpy(), share=args.corrupt_share,
-                                     seed=args.corruption_seed, epoch=epoch, step=i)
+                # The same draw for every camera: a corrupted sample is corrupted in all of them, as
+                # corrupt-node corrupts every image of a frame.
+                pixels = {camera: augment.mix(samples.images[camera], corrupted[camera], idx.numpy(),
+                                              share=args.corrupt_share, seed=args.corruption_seed, epoch=epoch,
+                                              step=i)
+                          for camera in samples.cameras}
             loss, info = policy.forward(batch_of(idx, pixels))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
