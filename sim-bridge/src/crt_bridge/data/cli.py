@@ -5,6 +5,8 @@
     crt-dataset metaworld OUT --task reach-v3 --seed 500 --purpose dev    # held out, for choosing models
     crt-dataset metaworld OUT --task reach-v3 --seed 1000 --purpose test  # held out, the final score
     crt-dataset libero OUT --task 0 --episodes 2 --steps 120            # LIBERO-10, 360², both cameras
+    crt-dataset libero OUT --expert --task 0 --episodes 3 --width 128 --every 4   # task demonstrations
+    crt-dataset libero OUT --expert --task 0 --seed 1000 --purpose test          # test init states 35-49
     crt-dataset pair OUT OUT-lines50 --corruption horizontal-lines:0.5 --seed 7
     crt-dataset gate-sets models/gate/metaworld.toml OUT                 # the detector's data (split file)
     crt-dataset synthetic OUT --episodes 5 --steps 8 --size 32          # procedural frames, no simulator
@@ -14,10 +16,10 @@ The clean set's layout is in :mod:`crt_bridge.data.clean_set`, the recorders in
 
 Meta-World: the scripted expert of ``metaworld.policies`` drives each episode; only successful
 episodes are kept (failed ones are tried again with the next episode id, up to ``--max-attempts``).
-LIBERO-10: there is no scripted expert offline, so episodes start from the suite's init states and
-a seeded scripted motion (piecewise-constant end-effector velocities pulled back towards the start
-pose, with gripper opening and closing) moves the arm through the workspace; they are clean views of
-the real scenes, not task demonstrations.
+LIBERO-10: with ``--expert``, the scripted expert does the task from the init states of the set's
+``--purpose`` (training 0-29, dev 30-34, test 35-49), successful episodes only; without it (the first
+sets), a seeded scripted motion moves the arm through the workspace from the init states: clean
+views of the real scenes, not task demonstrations.
 
 A paired set is the clean set through ``crt-corrupt --pairs`` (the engine corrupt-node runs, one
 process, each frame with its own episode, step and camera): ``OUT/pairs.jsonl``, one line per pair
@@ -34,7 +36,7 @@ import sys
 from pathlib import Path
 
 from crt_bridge.data.pairs import build_pairs
-from crt_bridge.data.recorders import PURPOSES, record_libero, record_metaworld
+from crt_bridge.data.recorders import PURPOSES, record_libero, record_libero_expert, record_metaworld
 from crt_bridge.data.synthetic import record_synthetic
 from crt_bridge.logs import setup_logging
 from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
@@ -64,7 +66,12 @@ def _parser() -> argparse.ArgumentParser:
     lib = sub.add_parser("libero", help="clean frames of LIBERO-10 scenes under a scripted workspace sweep")
     lib.add_argument("out", type=Path)
     lib.add_argument("--task", action="append", type=int, default=[], help="LIBERO-10 task index (default: all 10)")
-    lib.add_argument("--steps", type=int, default=100, help="control steps per episode")
+    lib.add_argument("--steps", type=int, default=100, help="control steps per episode (the sweep's)")
+    lib.add_argument("--expert", action="store_true",
+                     help="task demonstrations by the scripted expert (in the closed loop's fast render), not sweeps")
+    lib.add_argument("--purpose", choices=PURPOSES, default="train",
+                     help="with --expert: the init states (train 0-29, dev 30-34 with a dev seed, test 35-49 with a "
+                          "test seed)")
     for command, size in ((mw, 480), (lib, 360)):
         command.add_argument("--episodes", type=int, default=1, help="episodes (kept) per task")
         command.add_argument("--seed", type=int, default=0)
@@ -72,7 +79,7 @@ def _parser() -> argparse.ArgumentParser:
         command.add_argument("--height", type=int, help="default: as --width")
         command.add_argument("--camera", action="append", help="camera (repeatable)")
         command.add_argument("--every", type=int, default=1, help="keep every k-th step")
-        command.add_argument("--max-steps", type=int, help="episode step cap (Meta-World)")
+        command.add_argument("--max-steps", type=int, help="episode step cap (Meta-World; LIBERO's expert)")
     synth = sub.add_parser("synthetic", help="procedural clean frames (no simulator): for tests and smoke runs")
     synth.add_argument("out", type=Path)
     synth.add_argument("--episodes", type=int, default=4)
@@ -123,7 +130,12 @@ def main(argv: list[str] | None = None) -> int:
                                       max_steps=args.max_steps, max_attempts=args.max_attempts,
                                       render_style=args.render_style, keep_failed=args.keep_failed,
                                       purpose=args.purpose, camera_placement=args.camera_placement)
+        elif args.expert:
+            writer = record_libero_expert(args.out, args.task or list(range(10)), **common, purpose=args.purpose,
+                                          max_steps=args.max_steps)
         else:
+            if args.purpose != "train":
+                raise ValueError("--purpose is for --expert sets (the sweeps are training views)")
             writer = record_libero(args.out, args.task or list(range(10)), **common, steps=args.steps)
         print(json.dumps({"episodes": writer.kept, "images": writer.images, "out": str(args.out)}))
         return 0

@@ -2,9 +2,12 @@
 
 Meta-World: the scripted expert of ``metaworld.policies`` drives each episode; only successful
 episodes are kept (failed ones are tried again with the next episode id, up to ``max_attempts``).
-LIBERO-10: there is no scripted expert offline, so episodes start from the suite's init states and
-a seeded scripted motion (piecewise-constant end-effector velocities pulled back towards the start
-pose, with gripper opening and closing) moves the arm through the workspace; they are clean views of
+LIBERO-10, two sources. The task demonstrations (:func:`record_libero_expert`): the scripted
+expert (:mod:`crt_bridge.sim.libero_expert`) does the task from the suite's init states of the set's
+purpose (training 0-29, dev 30-34, test 35-49), so the frames are the ones a policy sees in the
+closed loop; successful episodes only. And the first sets' arm sweeps (:func:`record_libero`):
+init states and a seeded scripted motion (piecewise-constant end-effector velocities pulled back
+towards the start pose, with gripper opening and closing) through the workspace: clean views of
 the real scenes, not task demonstrations.
 """
 
@@ -17,7 +20,15 @@ import numpy as np
 
 from crt_bridge.data.clean_set import CleanSetWriter, Episode, set_meta
 from crt_bridge.sim import episode_rng
-from crt_bridge.sim.seeds import DEV_SEEDS, TEST_SEEDS, refuse_test_seed
+from crt_bridge.sim.seeds import (
+    DEV_INIT_STATES,
+    DEV_SEEDS,
+    LIBERO_INIT_STATES,
+    TEST_INIT_STATES,
+    TEST_SEEDS,
+    TRAINING_INIT_STATES,
+    refuse_test_seed,
+)
 
 log = logging.getLogger("crt-dataset")
 
@@ -193,3 +204,84 @@ def record_libero(
     finally:
         writer.close()
     return writer
+
+
+# The init states a LIBERO set of each purpose starts from (crt_bridge.sim.seeds).
+INIT_STATES = {"train": TRAINING_INIT_STATES, "dev": DEV_INIT_STATES, "test": TEST_INIT_STATES}
+
+
+def libero_expert_scene(purpose: str, seed: int, attempt: int) -> tuple[int, int]:
+    """The scene of a task's ``attempt``-th expert episode: init state ``attempt mod n`` of the
+    purpose's ``n``, and, past the first ``n``, the fixtures drawn elsewhere (``LiberoSim.reset``
+    reads ``(seed, v)`` as init state ``v mod 50``, fixtures from ``(seed, v)``)."""
+    states = INIT_STATES[purpose]
+    passes, index = divmod(attempt, len(states))
+    return seed, states[index] + LIBERO_INIT_STATES * passes
+
+
+def record_libero_expert(
+    out: Path,
+    indices: list[int],
+    *,
+    episodes: int,
+    seed: int,
+    width: int,
+    height: int,
+    cameras: list[str] | None,
+    every: int = 1,
+    purpose: str = "train",
+    max_steps: int | None = None,
+    max_attempts: int = 2,
+    render_quality: str = "fast",
+) -> CleanSetWriter:
+    """LIBERO-10 task demonstrations: ``episodes`` successful expert episodes per task, each from
+    its own scene of the purpose's init states (:func:`libero_expert_scene`), every ``every``-th
+    frame kept as the bus carries it (robosuite's render turned upright). ``render_quality``: the
+    closed loop's (``fast``, what the LIBERO protocols and collections run)."""
+    from crt_bridge.sim.expert import LiberoExperts
+    from crt_bridge.sim.libero import CAMERAS, LiberoSim
+
+    marked = check_purpose(purpose, seed, "crt-dataset libero --expert")
+    experts = LiberoExperts()
+    tasks = [f"libero_10/{index}" for index in indices]
+    source = f"scripted LIBERO-10 expert from the {purpose} init states, successful episodes only"
+    meta = set_meta("libero_10", source, tasks, width, height, cameras or list(CAMERAS), seed, every)
+    writer = CleanSetWriter(out, meta | marked | {"render_quality": render_quality})
+    episode_id = 0  # run-wide, so no two frames of the set share (episode, step, camera)
+    try:
+        for index, task in zip(indices, tasks, strict=True):
+            sim = LiberoSim(str(index), seed=seed, width=width, height=height, cameras=cameras,
+                            render_quality=render_quality, privileged_state=True)
+            try:
+                kept = attempts = 0
+                while kept < episodes:
+                    if attempts >= episodes * max_attempts:
+                        raise RuntimeError(f"{task}: the expert succeeded in only {kept} of {attempts} episodes")
+                    scene = libero_expert_scene(purpose, seed, attempts)
+                    episode = _libero_expert_episode(sim, experts, episode_id, scene, max_steps or sim.max_steps)
+                    attempts += 1
+                    episode_id += 1
+                    if episode.success:
+                        writer.keep(episode, seed, every)
+                        kept += 1
+                    else:
+                        log.info("%s init state %d: expert failed, dropped", task, episode.info["init_state"])
+            finally:
+                sim.close()
+            log.info("%s: kept %d episodes of %d", task, kept, attempts)
+    finally:
+        writer.close()
+    return writer
+
+
+def _libero_expert_episode(sim, experts, episode: int, scene: tuple[int, int], max_steps: int) -> Episode:
+    obs = sim.reset(episode, scene)
+    images, states = [obs.images], [list(obs.state)]
+    for step in range(max_steps):
+        obs = sim.step(np.clip(experts.action(sim.task, obs.state, episode, step), -1.0, 1.0))
+        images.append(obs.images)
+        states.append(list(obs.state))
+        if obs.success or obs.truncated:
+            break
+    info = {"init_state": sim.init_state_index, "scene": list(scene)}
+    return Episode(sim.task, sim.instruction, episode, images, bool(obs.success), info, states)
