@@ -12,8 +12,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from crt_bridge.data.recorders import libero_expert_scene, record_libero_expert
-from crt_bridge.sim.seeds import DEV_INIT_STATES, LIBERO_INIT_STATES, TEST_INIT_STATES, TRAINING_INIT_STATES
+from crt_bridge.data.recorders import record_libero_expert
+from crt_bridge.sim.seeds import (
+    DEV_INIT_STATES,
+    LIBERO_INIT_STATES,
+    TEST_INIT_STATES,
+    TRAINING_INIT_STATES,
+    libero_scene,
+)
 
 SIZE = 64
 TASK = 5  # libero_10/5: the shortest expert episode (~223 steps)
@@ -25,12 +31,12 @@ def _lines(path: Path) -> list[dict]:
 
 def test_each_purpose_draws_only_its_own_init_states():
     for purpose, states in (("train", TRAINING_INIT_STATES), ("dev", DEV_INIT_STATES), ("test", TEST_INIT_STATES)):
-        scenes = [libero_expert_scene(purpose, 7, attempt) for attempt in range(3 * len(states))]
+        scenes = [libero_scene(purpose, 7, attempt) for attempt in range(3 * len(states))]
         assert {variation % LIBERO_INIT_STATES for _, variation in scenes} == set(states)
         assert len(set(scenes)) == len(scenes), f"{purpose}: a scene is drawn twice"
     # The first pass is the init states themselves, then the same starts with the fixtures elsewhere.
-    assert libero_expert_scene("dev", 500, 0) == (500, 30)
-    assert libero_expert_scene("dev", 500, 5) == (500, 80)
+    assert libero_scene("dev", 500, 0) == (500, 30)
+    assert libero_scene("dev", 500, 5) == (500, 80)
 
 
 @pytest.mark.parametrize(("purpose", "seed", "message"), [

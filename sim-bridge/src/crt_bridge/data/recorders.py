@@ -20,15 +20,7 @@ import numpy as np
 
 from crt_bridge.data.clean_set import CleanSetWriter, Episode, set_meta
 from crt_bridge.sim import episode_rng
-from crt_bridge.sim.seeds import (
-    DEV_INIT_STATES,
-    DEV_SEEDS,
-    LIBERO_INIT_STATES,
-    TEST_INIT_STATES,
-    TEST_SEEDS,
-    TRAINING_INIT_STATES,
-    refuse_test_seed,
-)
+from crt_bridge.sim.seeds import DEV_SEEDS, TEST_SEEDS, libero_scene, refuse_test_seed
 
 log = logging.getLogger("crt-dataset")
 
@@ -206,19 +198,6 @@ def record_libero(
     return writer
 
 
-# The init states a LIBERO set of each purpose starts from (crt_bridge.sim.seeds).
-INIT_STATES = {"train": TRAINING_INIT_STATES, "dev": DEV_INIT_STATES, "test": TEST_INIT_STATES}
-
-
-def libero_expert_scene(purpose: str, seed: int, attempt: int) -> tuple[int, int]:
-    """The scene of a task's ``attempt``-th expert episode: init state ``attempt mod n`` of the
-    purpose's ``n``, and, past the first ``n``, the fixtures drawn elsewhere (``LiberoSim.reset``
-    reads ``(seed, v)`` as init state ``v mod 50``, fixtures from ``(seed, v)``)."""
-    states = INIT_STATES[purpose]
-    passes, index = divmod(attempt, len(states))
-    return seed, states[index] + LIBERO_INIT_STATES * passes
-
-
 def record_libero_expert(
     out: Path,
     indices: list[int],
@@ -235,7 +214,7 @@ def record_libero_expert(
     render_quality: str = "fast",
 ) -> CleanSetWriter:
     """LIBERO-10 task demonstrations: ``episodes`` successful expert episodes per task, each from
-    its own scene of the purpose's init states (:func:`libero_expert_scene`), every ``every``-th
+    its own scene of the purpose's init states (:func:`crt_bridge.sim.seeds.libero_scene`), every ``every``-th
     frame kept as the bus carries it (robosuite's render turned upright). ``render_quality``: the
     closed loop's (``fast``, what the LIBERO protocols and collections run)."""
     from crt_bridge.sim.expert import LiberoExperts
@@ -257,7 +236,7 @@ def record_libero_expert(
                 while kept < episodes:
                     if attempts >= episodes * max_attempts:
                         raise RuntimeError(f"{task}: the expert succeeded in only {kept} of {attempts} episodes")
-                    scene = libero_expert_scene(purpose, seed, attempts)
+                    scene = libero_scene(purpose, seed, attempts)
                     episode = _libero_expert_episode(sim, experts, episode_id, scene, max_steps or sim.max_steps)
                     attempts += 1
                     episode_id += 1

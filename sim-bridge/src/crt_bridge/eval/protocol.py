@@ -55,13 +55,12 @@ from pathlib import Path
 from crt_bridge.eval.table import CLEAN, PAPER_CORRUPTIONS, Condition, paper_conditions
 from crt_bridge.sim import RENDER_QUALITIES
 from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
-from crt_bridge.sim.seeds import DEV_INIT_STATES, PURPOSES, TEST_INIT_STATES
+from crt_bridge.sim.seeds import INIT_STATES_OF, PURPOSES
 
 REPO = Path(__file__).resolve().parents[4]
 VARIATIONS_PER_SEED = 50  # MT1 gives 50 object/goal placements per seed
 BENCHMARKS = ("metaworld", "libero")
 # LIBERO's scenes per seed: the init states the purpose may use (crt_bridge.sim.seeds).
-LIBERO_INIT_STATES = {"dev": DEV_INIT_STATES, "test": TEST_INIT_STATES}
 LIBERO_CAMERAS = ["agentview", "wrist"]
 
 
@@ -136,7 +135,7 @@ class Protocol:
 def scene_pool(benchmark: str, purpose: str, seeds: list[int]) -> list[Scene]:
     """Every scene a task may be given, in a fixed order: Meta-World's 50 variations of each seed,
     or LIBERO's init states of the protocol's purpose under each seed."""
-    per_seed = LIBERO_INIT_STATES[purpose] if benchmark == "libero" else range(VARIATIONS_PER_SEED)
+    per_seed = INIT_STATES_OF[purpose] if benchmark == "libero" else range(VARIATIONS_PER_SEED)
     return [Scene(seed, v) for seed in seeds for v in per_seed]
 
 

@@ -31,6 +31,8 @@ LIBERO_INIT_STATES = 50
 TRAINING_INIT_STATES = range(0, 30)
 DEV_INIT_STATES = range(30, 35)
 TEST_INIT_STATES = range(35, LIBERO_INIT_STATES)
+# The init states each purpose's LIBERO episodes start from.
+INIT_STATES_OF = {"train": TRAINING_INIT_STATES, "dev": DEV_INIT_STATES, "test": TEST_INIT_STATES}
 
 
 class ReservedSeedRefused(ValueError):
@@ -54,3 +56,16 @@ def refuse_test_init_state(init_state: int, who: str) -> None:
             f"({TEST_INIT_STATES.start}-{TEST_INIT_STATES.stop - 1}); collect from the training init states "
             f"({TRAINING_INIT_STATES.start}-{TRAINING_INIT_STATES.stop - 1})"
         )
+
+
+def libero_scene(purpose: str, seed: int, episode: int) -> tuple[int, int]:
+    """A task's ``episode``-th LIBERO scene of a purpose: ``(seed, v)`` with ``v = states[i] + 50 * pass``,
+    ``(pass, i) = divmod(episode, len(states))`` over the purpose's init states.
+
+    ``LiberoSim.reset`` reads a scene ``(s, v)`` as init state ``v % 50`` and the fixture placement
+    drawn from ``(s, v)``: so the first pass starts from each of the purpose's init states once, and
+    an episode past it is a known start with the fixtures elsewhere; ``v`` being one-to-one with the
+    episode, no two episodes share a scene."""
+    states = INIT_STATES_OF[purpose]
+    passes, index = divmod(episode, len(states))
+    return seed, states[index] + LIBERO_INIT_STATES * passes

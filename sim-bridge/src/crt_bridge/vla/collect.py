@@ -48,8 +48,8 @@ from crt_bridge.sim import make_simulator, resolve_tasks
 from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
 from crt_bridge.sim.seeds import (
     LIBERO_INIT_STATES,
-    TRAINING_INIT_STATES,
     ReservedSeedRefused,
+    libero_scene,
     refuse_test_init_state,
     refuse_test_seed,
 )
@@ -126,14 +126,9 @@ def scene_of(seed: int, episode: int) -> tuple[int, int]:
 
 
 def libero_scene_of(seed: int, episode: int) -> tuple[int, int]:
-    """LIBERO's scene of a task's episode ``e``: ``(seed, v)`` with ``v = e % 30 + 50 * (e // 30)``.
-
-    ``LiberoSim.reset`` reads a scene ``(s, v)`` as init state ``v % 50`` and the fixture placement
-    drawn from ``(s, v)``: so episode ``e`` starts from training init state ``e % 30`` and, ``v``
-    being one-to-one with ``e``, on a fixture placement of its own (the first 30 episodes on ``(seed,
-    e)`` itself); an episode past the 30th is a known start with the fixtures elsewhere."""
-    passes, init_state = divmod(episode, len(TRAINING_INIT_STATES))
-    return seed, TRAINING_INIT_STATES[init_state] + LIBERO_INIT_STATES * passes
+    """LIBERO's scene of a task's episode ``e``: the training init state ``e % 30``, each episode on
+    a fixture placement of its own (the first 30 on ``(seed, e)`` itself; :func:`libero_scene`)."""
+    return libero_scene("train", seed, episode)
 
 
 def refuse_metaworld_test_scene(scene: tuple[int, int], who: str) -> None:
