@@ -219,7 +219,7 @@ def test_committed_protocol_tables_are_what_their_json_makes():
 
 
 def test_the_proxy_study_ranks_cells_and_pairs_them_by_scene():
-    from crt_bridge.eval.proxy import CLEAN_ROW, spearman, study
+    from crt_bridge.eval.proxy import CLEAN_ROW, cells, spearman, study
 
     assert spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
     assert spearman([1, 2, 2, 3], [1, 2, 3, 4]) == pytest.approx(0.9486833)
@@ -237,6 +237,9 @@ def test_the_proxy_study_ranks_cells_and_pairs_them_by_scene():
     assert result["cells"] == 6 and result["scenes"] == 10, "the gated row has no fidelity: left out"
     assert result["rho"] == pytest.approx(-1.0)
     assert result["ci95"][1] <= -0.8
+    renamed = {label: {("near" if m == "crt" else m): v for m, v in methods.items()} for label, methods in fidelity.items()}
+    assert len(cells(renamed, episodes)) == 3, "a CRT scored under another name is left out unless named"
+    assert study(renamed, episodes, resamples=200, crt="near") == result
 
 
 def test_the_plot_draws_a_cell_at_100_percent(tmp_path):

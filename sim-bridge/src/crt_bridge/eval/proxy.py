@@ -5,7 +5,8 @@ closed-loop success (a protocol run, hours), across (restorer, corruption) cells
 
 A cell is a corruption (or clean frames) seen through a restorer: unrestored (``identity`` in the
 fidelity table, the plain condition in the loop) or through the CRT (``crt``, the ``+crt``
-condition). The report is Spearman's rank correlation between fidelity and success rate over the
+condition; ``--crt NAME`` names the fidelity table's column for the loop's CRT when it was scored
+under another name, e.g. ``--model near=models/metaworld.onnx``). The report is Spearman's rank correlation between fidelity and success rate over the
 cells, with a 95 % interval from resampling the protocol's scenes (the closed loop is the noisy
 side: every cell is re-estimated on the same resampled scenes, so their pairing is kept).
 A good proxy correlates negatively (low fidelity, high success).
@@ -21,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 CLEAN_ROW = "none (clean frames)"
-RESTORERS = {"identity": "", "crt": "+crt"}
+UNRESTORED = "identity"
+CRT_SUFFIX = "+crt"
 
 
 def same_spec(condition: str, label: str) -> bool:
@@ -29,14 +31,15 @@ def same_spec(condition: str, label: str) -> bool:
     return condition == label or (":" not in condition and label.startswith(condition + ":"))
 
 
-def cells(fidelity: dict, episodes: list[dict]) -> list[dict]:
-    """(condition name, fidelity, {(task, episode): success}) for every cell both sides have."""
+def cells(fidelity: dict, episodes: list[dict], crt: str = "crt") -> list[dict]:
+    """(condition name, fidelity, {(task, episode): success}) for every cell both sides have; ``crt``
+    is the fidelity column that scored the loop's CRT."""
     outcomes: dict[str, dict] = {}
     for record in episodes:
         outcomes.setdefault(record["condition"], {})[(record["task"], record["episode"])] = bool(record["success"])
     out = []
     for label, methods in fidelity.items():
-        for method, suffix in RESTORERS.items():
+        for method, suffix in ((UNRESTORED, ""), (crt, CRT_SUFFIX)):
             value = methods.get(method, {}).get("action_fidelity")
             if value is None:
                 continue
@@ -65,9 +68,9 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
-def study(fidelity: dict, episodes: list[dict], resamples: int = 2000, seed: int = 0) -> dict:
+def study(fidelity: dict, episodes: list[dict], resamples: int = 2000, seed: int = 0, crt: str = "crt") -> dict:
     """Spearman's rho of fidelity against success over the cells, with its scene-bootstrap interval."""
-    table = cells(fidelity, episodes)
+    table = cells(fidelity, episodes, crt)
     if len(table) < 3:
         raise ValueError(f"only {len(table)} cells are on both sides: nothing to correlate")
     scenes = sorted(set.intersection(*(set(c["outcomes"]) for c in table)))
@@ -90,12 +93,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="crt-proxy-check", description=__doc__.split("\n\n")[0])
     parser.add_argument("fidelity", type=Path, help="crt-eval-restore --policy ... --json FILE")
     parser.add_argument("protocol_run", type=Path, help="a crt-eval --protocol output folder")
+    parser.add_argument("--crt", default="crt", help="the fidelity table's name for the CRT the protocol ran "
+                        "(crt-eval-restore's --model NAME=...; default: crt)")
     parser.add_argument("--json", type=Path, help="write the study here")
     args = parser.parse_args(argv)
     fidelity = json.loads(args.fidelity.read_text())["results"]
+    if not any(args.crt in methods for methods in fidelity.values()):
+        names = sorted({m for methods in fidelity.values() for m in methods} - {UNRESTORED})
+        print(f"crt-proxy-check: {args.fidelity} has no {args.crt!r} column (it has {names}): pass --crt NAME",
+              file=sys.stderr)
+        return 2
     episodes = [json.loads(line) for line in (args.protocol_run / "episodes.jsonl").read_text().splitlines() if line]
     try:
-        result = study(fidelity, episodes)
+        result = study(fidelity, episodes, crt=args.crt)
     except ValueError as err:
         print(f"crt-proxy-check: {err}", file=sys.stderr)
         return 2
