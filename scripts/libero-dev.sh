@@ -1,0 +1,39 @@
+#!/bin/bash
+# Dev-scene check of one LIBERO crt_pixel_mt snapshot (issue #16): each task x the five dev init
+# states (30-34) of dev seed 500, clean frames, both 128² cameras in the fast render, LIBERO's
+# 520-step cap.
+#   scripts/libero-dev.sh RUN EPOCH TASK_INDEX...
+# RUN is a training folder under runs/vla/ (its epochs/EPOCH snapshot is checked). crt-eval's ad-hoc
+# mode would draw LIBERO init states 0-4, training ones, so this writes a dev protocol per snapshot
+# (pinned to it), every snapshot on the same scenes (scene_draw). CRT_ZENOH_PORT=N (crt-eval's) runs
+# it beside another check. Results in runs/vla/RUN-dev/EPOCH/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+run=$1
+epoch=$2
+shift 2
+[ $# -gt 0 ] || { echo "usage: $0 RUN EPOCH TASK_INDEX..." >&2; exit 2; }
+policy="runs/vla/$run/epochs/$epoch"
+[ -d "$policy" ] || { echo "$0: no snapshot $policy" >&2; exit 2; }
+tasks=$(printf '"libero_10/%s", ' "$@")
+out="runs/vla/$run-dev"
+mkdir -p "$out"
+sha=$(.venv/bin/python -c "import sys; from pathlib import Path; from crt_bridge.bus.health import directory_sha256; print(directory_sha256(Path(sys.argv[1])))" "$policy")
+cat > "$out/$epoch.toml" <<EOF
+name = "libero-dev-$run-$epoch"
+purpose = "dev"
+benchmark = "libero"
+tasks = [${tasks%, }]
+scene_seeds = [500]
+scene_draw = "libero-dev"
+episodes_per_task = 5
+max_steps = 520
+size = 128
+render_quality = "fast"
+
+[policy]
+path = "$policy"
+sha256 = "$sha"
+EOF
+nice -n 5 .venv/bin/crt-eval --protocol "$out/$epoch.toml" --out "$out/$epoch" --bin-dir target/release --no-progress \
+  > "$out/$epoch.log" 2>&1
