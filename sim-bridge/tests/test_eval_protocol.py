@@ -237,7 +237,8 @@ def test_the_proxy_study_ranks_cells_and_pairs_them_by_scene():
     assert result["cells"] == 6 and result["scenes"] == 10, "the gated row has no fidelity: left out"
     assert result["rho"] == pytest.approx(-1.0)
     assert result["ci95"][1] <= -0.8
-    renamed = {label: {("near" if m == "crt" else m): v for m, v in methods.items()} for label, methods in fidelity.items()}
+    renamed = {label: {("near" if m == "crt" else m): v for m, v in methods.items()}
+               for label, methods in fidelity.items()}
     assert len(cells(renamed, episodes)) == 3, "a CRT scored under another name is left out unless named"
     assert study(renamed, episodes, resamples=200, crt="near") == result
 
@@ -320,6 +321,26 @@ def test_a_libero_protocol_draws_its_purposes_init_states(tmp_path):
     assert len(set(scenes)) == 30 and {s.variation for s in scenes} == set(TEST_INIT_STATES)
     with pytest.raises(ProtocolError, match="episodes_per_task must be 1-5 \\(5 distinct init states per seed\\)"):
         load(write_libero(tmp_path, per_task=6))
+
+
+def test_ad_hoc_libero_episodes_start_from_their_seeds_init_states():
+    """crt-eval without a protocol: ``--seed 500`` runs LIBERO's dev init states, not the
+    demonstrations' (once it ran init state ``episode % 50``: 0-4, training starts, at any seed)."""
+    from crt_bridge.eval.run import Episodes
+    from crt_bridge.sim.bridge import BridgeConfig
+    from crt_bridge.sim.seeds import DEV_INIT_STATES, TEST_INIT_STATES, TRAINING_INIT_STATES, purpose_of
+
+    def plan(seed):
+        return Episodes(tasks=["libero_10/2", "reach-v3"], per_task=5, seed=seed, size=64, cameras=None,
+                        bridge=BridgeConfig())
+
+    assert [plan(500).scene("libero_10/2", e) for e in range(5)] == [(500, s) for s in DEV_INIT_STATES]
+    assert {plan(1000).scene("libero_10/2", e)[1] for e in range(15)} == set(TEST_INIT_STATES)
+    assert {plan(3).scene("libero_10/2", e)[1] for e in range(30)} == set(TRAINING_INIT_STATES)
+    assert plan(500).scene("reach-v3", 0) is None, "a Meta-World scene is its (seed, episode)"
+    assert [purpose_of(s) for s in (0, 499, 500, 999, 1000, 1999)] == ["train"] * 2 + ["dev"] * 2 + ["test"] * 2
+    with pytest.raises(ValueError, match="outside every range"):
+        purpose_of(2000)
 
 
 def test_a_libero_protocol_refuses_what_is_not_libero(tmp_path):

@@ -48,6 +48,7 @@ from crt_bridge.restore.restorer import DEFAULT_THRESHOLD, detect_threshold
 from crt_bridge.sim import resolve_tasks
 from crt_bridge.sim.bridge import BridgeConfig
 from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
+from crt_bridge.sim.seeds import purpose_of
 
 log = logging.getLogger("crt-eval")
 REPO = Path(__file__).resolve().parents[4]
@@ -157,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         conditions = select_conditions(args)
         if args.episodes < 1:
             raise EvalError("--episodes must be at least 1")
+        if any(task.startswith("libero_10/") for task in tasks):
+            purpose_of(args.seed)  # LIBERO's init states come from the seed's range: refuse a seed in none
         from crt_bridge.eval.protocol_run import check_policy_view
 
         check_policy_view(Path(args.policy_path), args.camera_placement or DEFAULT_PLACEMENT)

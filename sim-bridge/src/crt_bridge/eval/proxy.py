@@ -6,9 +6,10 @@ closed-loop success (a protocol run, hours), across (restorer, corruption) cells
 A cell is a corruption (or clean frames) seen through a restorer: unrestored (``identity`` in the
 fidelity table, the plain condition in the loop) or through the CRT (``crt``, the ``+crt``
 condition; ``--crt NAME`` names the fidelity table's column for the loop's CRT when it was scored
-under another name, e.g. ``--model near=models/metaworld.onnx``). The report is Spearman's rank correlation between fidelity and success rate over the
-cells, with a 95 % interval from resampling the protocol's scenes (the closed loop is the noisy
-side: every cell is re-estimated on the same resampled scenes, so their pairing is kept).
+under another name, e.g. ``--model near=models/metaworld.onnx``). The report is Spearman's rank
+correlation between fidelity and success rate over the cells, with a 95 % interval from resampling
+the protocol's scenes (the closed loop is the noisy side: every cell is re-estimated on the same
+resampled scenes, so their pairing is kept).
 A good proxy correlates negatively (low fidelity, high success).
 """
 

@@ -2,7 +2,9 @@
 
 The same (seed, episode) gives the same scene in every condition, and for the same corruption the
 same draws: episode ids run on across tasks (as ``crt-sim`` numbers them), identical in every
-condition, so conditions are paired episode by episode.
+condition, so conditions are paired episode by episode. A LIBERO task's episodes start from the
+init states of the seed's range (:func:`crt_bridge.sim.seeds.libero_scene`): ``--seed 500`` runs
+the dev init states, as a dev protocol does, never a training one.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from crt_bridge.eval.restorer import RestorerTally, totals
 from crt_bridge.eval.table import Condition, success_rate
 from crt_bridge.sim import make_simulator
 from crt_bridge.sim.bridge import Bridge, BridgeConfig
+from crt_bridge.sim.seeds import libero_scene, purpose_of
 
 
 class RecordingActions:
@@ -79,6 +82,13 @@ class Episodes:
     bridge: BridgeConfig
     camera_placement: str | None = None  # Meta-World (crt_bridge.sim.camera_placements); None: the XML's
 
+    def scene(self, task: str, index: int) -> tuple[int, int] | None:
+        """The scene of a task's ``index``-th episode: LIBERO's from the seed's range of init states;
+        None for Meta-World, whose (seed, episode) is the scene."""
+        if not task.startswith("libero_10/"):
+            return None
+        return libero_scene(purpose_of(self.seed), self.seed, index)
+
 
 class ConditionRunner:
     """Runs the episodes of one condition after another; the simulators stay open across them."""
@@ -114,7 +124,8 @@ class ConditionRunner:
         for t_index, task in enumerate(plan.tasks):
             bridge = self._bridge(task)
             for e in range(plan.per_task):
-                result = json.loads(bridge.run_episode(t_index * plan.per_task + e).to_json())
+                episode = t_index * plan.per_task + e
+                result = json.loads(bridge.run_episode(episode, plan.scene(task, e)).to_json())
                 if self.restorer is not None:
                     result.update(self.restorer.episode())
                 finished.append(result)

@@ -58,6 +58,14 @@ def refuse_test_init_state(init_state: int, who: str) -> None:
         )
 
 
+def purpose_of(seed: int) -> str:
+    """The range a scene seed lies in: ``train``, ``dev`` or ``test``."""
+    for purpose, seeds in (("train", TRAINING_SEEDS), ("dev", DEV_SEEDS), ("test", TEST_SEEDS)):
+        if seed in seeds:
+            return purpose
+    raise ValueError(f"scene seed {seed} is outside every range ({TRAINING_SEEDS.start}-{TEST_SEEDS.stop - 1})")
+
+
 def libero_scene(purpose: str, seed: int, episode: int) -> tuple[int, int]:
     """A task's ``episode``-th LIBERO scene of a purpose: ``(seed, v)`` with ``v = states[i] + 50 * pass``,
     ``(pass, i) = divmod(episode, len(states))`` over the purpose's init states.
