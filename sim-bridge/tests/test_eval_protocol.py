@@ -360,3 +360,30 @@ def test_a_libero_protocol_refuses_what_is_not_libero(tmp_path):
         path = write_libero(tmp_path)
         path.write_text(path.read_text().replace('"libero"', '"robocasa"'))
         load(path)
+
+
+def test_two_protocol_runs_compare_by_scene_and_refuse_other_scenes(tmp_path):
+    """``crt_bridge.eval.compare`` on two protocol runs (their episode logs): paired by (task,
+    episode), and refused when the scene hashes say the episodes were other scenes."""
+    from crt_bridge.eval.compare import compare
+
+    def run(name, successes, hashes):
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "results.json").write_text(json.dumps({"protocol": {"name": name}, "summary": []}))
+        lines = [json.dumps({"condition": c, "task": "t", "episode": e, "success": ok, "steps": 10, "wall_s": 1.0,
+                             "scene_hash": hashes[e]})
+                 for c, outcomes in successes.items() for e, ok in enumerate(outcomes)]
+        (folder / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+        return folder
+
+    a = run("a", {"lines+crt": [True] * 8 + [False] * 2}, "abcdefghij")
+    b = run("b", {"lines": [False] * 8 + [True, False]}, "abcdefghij")
+    row = next(line for line in compare(a, b).splitlines() if line.startswith("| lines+crt | lines |"))
+    cells = [cell.strip() for cell in row.strip("|").split("|")]
+    # Episodes 0-7 only a succeeds, 8 only b, 9 neither: 8 against 1, exact McNemar p = 20/512.
+    assert cells[2].startswith("8/10") and cells[3].startswith("1/10") and cells[4] == "1/10"
+    assert cells[6] == "0.0391" and cells[7] == "n/a vs n/a", "a protocol run has no latency summary"
+    other = run("c", {"lines": [False] * 10}, "abcdefghiz")
+    with pytest.raises(SystemExit, match="ran other scenes"):
+        compare(a, other)

@@ -3,6 +3,8 @@ a condition give the same outcomes, and at what cost per step?
 
     python -m crt_bridge.eval.compare RUN_A RUN_B [--pair A_CONDITION=B_CONDITION ...]
 
+Either run may be an ad-hoc one or a protocol run (its ``episodes.jsonl``; two protocol runs pair
+when one drew the other's scenes, ``scene_draw``, and the scene hashes must then agree).
 Without ``--pair``, every ``X+crt`` condition of A is paired with ``X`` of B: the shape of the
 in-process comparison (A restores on the bus through crt-node, B runs the corrupted frames into a
 policy that carries ``CrtRestoreStep``; see ``results/lerobot-step/``). Prints markdown: per pair
@@ -20,7 +22,19 @@ from crt_bridge.eval.stats import paired, wilson
 
 
 def _conditions(run: Path) -> dict[str, dict]:
-    return {c["name"]: c for c in json.loads((run / "results.json").read_text())["conditions"]}
+    """A run's conditions by name: an ad-hoc run's from results.json, a protocol run's from its
+    episode log (no per-condition latency summary there: each episode carries its own)."""
+    results = json.loads((run / "results.json").read_text())
+    if "conditions" in results:
+        return {c["name"]: c for c in results["conditions"]}
+    by_name: dict[str, list[dict]] = {}
+    for line in (run / "episodes.jsonl").read_text().splitlines():
+        if line.strip():
+            episode = json.loads(line)
+            by_name.setdefault(episode["condition"], []).append(episode)
+    return {name: {"name": name, "episodes": episodes, "latency": [],
+                   "steps_per_s": sum(e["steps"] for e in episodes) / max(sum(e["wall_s"] for e in episodes), 1e-9)}
+            for name, episodes in by_name.items()}
 
 
 def _outcomes(condition: dict) -> dict[tuple, dict]:
@@ -49,6 +63,9 @@ def compare(run_a: Path, run_b: Path, pairs: list[tuple[str, str]] | None = None
         common = sorted(set(ea) & set(eb))
         if len(common) != len(ea) or len(common) != len(eb):
             raise SystemExit(f"{name_a} and {name_b} did not run the same episodes")
+        if any(ea[k].get("scene_hash", eb[k].get("scene_hash")) != eb[k].get("scene_hash", ea[k].get("scene_hash"))
+               for k in common):
+            raise SystemExit(f"{name_a} and {name_b} number their episodes alike but ran other scenes: not paired")
         test = paired({k: ea[k]["success"] for k in common}, {k: eb[k]["success"] for k in common})
         same = sum(ea[k]["success"] == eb[k]["success"] for k in common)
         same_steps = sum(ea[k]["steps"] == eb[k]["steps"] for k in common)
@@ -58,8 +75,7 @@ def compare(run_a: Path, run_b: Path, pairs: list[tuple[str, str]] | None = None
             low, high = wilson(k, len(common))
             cells.append(f"{k}/{len(common)} ({100 * low:.0f}-{100 * high:.0f} %)")
         loops = [_loop(a[name_a]), _loop(b[name_b])]
-        latency = " vs ".join(f"{row.get('p50_ms', float('nan')):.1f} / {row.get('p99_ms', float('nan')):.1f}"
-                              for row in loops)
+        latency = " vs ".join(f"{row['p50_ms']:.1f} / {row['p99_ms']:.1f}" if row else "n/a" for row in loops)
         rate = " vs ".join(f"{c['steps_per_s']:.1f}" for c in (a[name_a], b[name_b]))
         lines.append(f"| {name_a} | {name_b} | {cells[0]} | {cells[1]} | {same}/{len(common)} | "
                      f"{same_steps}/{len(common)} | {test.p:.3g} | {latency} | {rate} |")
