@@ -140,6 +140,28 @@ def test_the_committed_one_camera_checkpoints_load_weight_for_weight():
         policy.load_state_dict(load_file(str(root / "model.safetensors")), strict=True)  # raises on a mismatch
 
 
+def test_the_committed_libero_checkpoint_loads_strict_and_acts_on_both_cameras():
+    """sim-bridge/checkpoints/libero10-3task: every weight in place, both 128² cameras and the bus's
+    state in (9 floats, the 8-d proprioception taken from them), a 7-d action out for each of its
+    three instructions, the same action twice."""
+    from safetensors.torch import load_file
+
+    root = REPO / "sim-bridge" / "checkpoints" / "libero10-3task"
+    loaded = load_policy(str(root))
+    loaded.policy.load_state_dict(load_file(str(root / "model.safetensors")), strict=True)
+    assert list(loaded.policy.config.image_features) == [f"observation.images.{c}" for c in LIBERO_CAMERAS]
+    instructions = json.loads((root / "provenance" / "training.json").read_text())["instructions"]
+    assert len(instructions) == 3
+    rng = np.random.default_rng(0)
+    images = {camera: rng.integers(0, 256, (128, 128, 3), dtype=np.uint8) for camera in LIBERO_CAMERAS}
+    for instruction in instructions:
+        frame = build_frame(task="libero_10/1", instruction=instruction, episode=0, step=0, seed=0, images=images,
+                            state=np.random.default_rng(1).normal(size=9).astype(np.float32))
+        first, again = Actor(loaded).act(frame), Actor(loaded).act(frame)
+        assert first.shape == (7,) and np.isfinite(first).all()
+        np.testing.assert_array_equal(first, again)
+
+
 def test_lerobots_factory_finds_the_type_as_a_plugin():
     """What lerobot-train / lerobot-eval do with a third-party type: class and processors by name."""
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
