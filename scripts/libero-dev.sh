@@ -3,10 +3,11 @@
 # states (30-34) of dev seed 500, clean frames, both 128² cameras in the fast render, LIBERO's
 # 520-step cap.
 #   scripts/libero-dev.sh RUN EPOCH TASK_INDEX...
-# RUN is a training folder under runs/vla/ (its epochs/EPOCH snapshot is checked). crt-eval's ad-hoc
-# mode would draw LIBERO init states 0-4, training ones, so this writes a dev protocol per snapshot
-# (pinned to it), every snapshot on the same scenes (scene_draw). CRT_ZENOH_PORT=N (crt-eval's) runs
-# it beside another check. Results in runs/vla/RUN-dev/EPOCH/.
+# RUN is a training folder under runs/vla/ (its epochs/EPOCH snapshot is checked). This writes a dev
+# protocol per snapshot: ad-hoc crt-eval has no render-quality setting (the policy learned the fast
+# render), and a protocol pins the snapshot's sha256 and runs every snapshot on the same scenes
+# (scene_draw). CRT_ZENOH_PORT=N (crt-eval's) runs it beside another check. Results in
+# runs/vla/RUN-dev/EPOCH/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=$1

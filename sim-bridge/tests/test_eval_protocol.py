@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -326,7 +327,8 @@ def test_a_libero_protocol_draws_its_purposes_init_states(tmp_path):
 def test_ad_hoc_libero_episodes_start_from_their_seeds_init_states():
     """crt-eval without a protocol: ``--seed 500`` runs LIBERO's dev init states, not the
     demonstrations' (once it ran init state ``episode % 50``: 0-4, training starts, at any seed)."""
-    from crt_bridge.eval.run import Episodes
+    from crt_bridge.eval.run import ConditionRunner, Episodes
+    from crt_bridge.eval.table import Condition
     from crt_bridge.sim.bridge import BridgeConfig
     from crt_bridge.sim.seeds import DEV_INIT_STATES, TEST_INIT_STATES, TRAINING_INIT_STATES, purpose_of
 
@@ -338,6 +340,24 @@ def test_ad_hoc_libero_episodes_start_from_their_seeds_init_states():
     assert {plan(1000).scene("libero_10/2", e)[1] for e in range(15)} == set(TEST_INIT_STATES)
     assert {plan(3).scene("libero_10/2", e)[1] for e in range(30)} == set(TRAINING_INIT_STATES)
     assert plan(500).scene("reach-v3", 0) is None, "a Meta-World scene is its (seed, episode)"
+    # The runner hands each episode its scene: the episode ids run on across tasks, the scenes per task.
+    asked = []
+
+    class Bridge:
+        def __init__(self, task):
+            self.task = task
+
+        def run_episode(self, episode, scene=None):
+            asked.append((self.task, episode, scene))
+            return SimpleNamespace(to_json=lambda: json.dumps({"task": self.task, "success": False, "steps": 1,
+                                                               "timeouts": 0}))
+
+    actions = SimpleNamespace(restart=lambda: None, chains={}, latencies=SimpleNamespace(summary=lambda: []))
+    runner = ConditionRunner(None, actions, plan(500))
+    runner._bridge = Bridge
+    runner.run(Condition("none", False))
+    assert asked == [("libero_10/2", e, (500, s)) for e, s in enumerate(DEV_INIT_STATES)] + \
+        [("reach-v3", 5 + e, None) for e in range(5)]
     assert [purpose_of(s) for s in (0, 499, 500, 999, 1000, 1999)] == ["train"] * 2 + ["dev"] * 2 + ["test"] * 2
     with pytest.raises(ValueError, match="outside every range"):
         purpose_of(2000)

@@ -41,6 +41,11 @@ def _outcomes(condition: dict) -> dict[tuple, dict]:
     return {(e["task"], e["episode"]): e for e in condition["episodes"]}
 
 
+def _other_scenes(a: dict, b: dict) -> bool:
+    """Two episode records that both name their scene, and name different ones."""
+    return "scene_hash" in a and "scene_hash" in b and a["scene_hash"] != b["scene_hash"]
+
+
 def _loop(condition: dict) -> dict:
     return next((row for row in condition["latency"] if row["segment"] == "loop"), {})
 
@@ -63,8 +68,7 @@ def compare(run_a: Path, run_b: Path, pairs: list[tuple[str, str]] | None = None
         common = sorted(set(ea) & set(eb))
         if len(common) != len(ea) or len(common) != len(eb):
             raise SystemExit(f"{name_a} and {name_b} did not run the same episodes")
-        if any(ea[k].get("scene_hash", eb[k].get("scene_hash")) != eb[k].get("scene_hash", ea[k].get("scene_hash"))
-               for k in common):
+        if any(_other_scenes(ea[k], eb[k]) for k in common):
             raise SystemExit(f"{name_a} and {name_b} number their episodes alike but ran other scenes: not paired")
         test = paired({k: ea[k]["success"] for k in common}, {k: eb[k]["success"] for k in common})
         same = sum(ea[k]["success"] == eb[k]["success"] for k in common)
