@@ -4,7 +4,8 @@
 #   scripts/mt-dev.sh RUN EPOCH [TASK...]
 # CAMERA_PLACEMENT=lerobot in the environment stands the camera where the run's demonstrations had it
 # (crt-vla-collect --camera-placement). CRT_ZENOH_PORT=N (crt-eval's) runs it beside another check.
-# RUN is a training folder under runs/vla/ (its epochs/EPOCH snapshot is checked); the tasks default
+# RUN is a training folder under runs/vla/: crt-vla-train's (its epochs/EPOCH snapshot is checked) or
+# lerobot-train's (EPOCH names its checkpoints/EPOCH, e.g. 004000, labelled LEROBOT_LABEL); the tasks default
 # to the twelve of runs/vla/mt12-policy: the ten of the first run, then coffee-pull and
 # coffee-push. Results in runs/vla/RUN-dev/EPOCH/.
 set -euo pipefail
@@ -21,8 +22,14 @@ tasks=()
 for task in "${names[@]}"; do
   tasks+=(--task "$task")
 done
+policy="runs/vla/$run/epochs/$epoch"
+label=crt_pixel_mt
+if [ ! -d "$policy" ] && [ -d "runs/vla/$run/checkpoints/$epoch/pretrained_model" ]; then
+  policy="runs/vla/$run/checkpoints/$epoch/pretrained_model"
+  label=${LEROBOT_LABEL:-act}
+fi
 out="runs/vla/$run-dev"
 mkdir -p "$out"
 nice -n 5 .venv/bin/crt-eval "${tasks[@]}" --seed 500 --episodes 10 --conditions clean --max-steps 200 --size 120 \
-  --camera-placement "${CAMERA_PLACEMENT:-metaworld}" --policy.path "runs/vla/$run/epochs/$epoch" --label crt_pixel_mt --out "$out/$epoch" \
+  --camera-placement "${CAMERA_PLACEMENT:-metaworld}" --policy.path "$policy" --label "$label" --out "$out/$epoch" \
   --no-progress > "$out/$epoch.log" 2>&1

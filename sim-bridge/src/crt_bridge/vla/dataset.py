@@ -148,7 +148,7 @@ def is_per_task_collection(path: Path) -> bool:
     return bool(record) and record.get("layout") == PER_TASK
 
 
-def _quiet_datasets() -> None:
+def quiet_datasets() -> None:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import datasets
 
@@ -167,7 +167,7 @@ def write_lerobot(root: Path, episodes: Iterable[Episode], *, repo_id: str, came
         raise DatasetExists(f"{root} exists and is not empty; LeRobot writes a dataset into a new folder")
     if root.exists():
         root.rmdir()
-    _quiet_datasets()
+    quiet_datasets()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     dataset = LeRobotDataset.create(repo_id, fps=spec.fps, root=root, features=features(spec, cameras, size),
@@ -288,6 +288,18 @@ def finished_task_roots(out: Path) -> list[Path]:
     return roots
 
 
+def dataset_roots(sources: list[Path]) -> list[Path]:
+    """The datasets ``sources`` stand for, in reading order: a dataset itself, a per-task
+    collection its tasks' datasets (all finished). One dataset given twice is refused."""
+    if not sources:
+        raise ValueError("no dataset given")
+    roots = [path for source in map(Path, sources)
+             for path in (finished_task_roots(source) if is_per_task_collection(source) else [source])]
+    if len({path.resolve() for path in roots}) != len(roots):
+        raise ValueError(f"a dataset is given twice: {[str(path) for path in roots]}")
+    return roots
+
+
 @dataclass
 class TrainingArrays:
     """A dataset in memory: per frame each camera's image (``images[camera]``, uint8 ``[N, 3, H, W]``,
@@ -315,14 +327,9 @@ def load_training_arrays(root: Path | list[Path], cameras: list[str] | None = No
     per-task collections (one collection grown by a later one with more tasks): their datasets are
     read one after another into one set of arrays, each dataset's episode indices following the
     ones before, the instructions one sorted vocabulary."""
-    _quiet_datasets()
+    quiet_datasets()
     sources = [Path(path) for path in root] if isinstance(root, list) else [Path(root)]
-    if not sources:
-        raise ValueError("no dataset given")
-    roots = [path for source in sources
-             for path in (finished_task_roots(source) if is_per_task_collection(source) else [source])]
-    if len({path.resolve() for path in roots}) != len(roots):
-        raise ValueError(f"a dataset is given twice: {[str(path) for path in roots]}")
+    roots = dataset_roots(sources)
     collects = [_read_json(source / PROVENANCE) for source in sources]
     placements = camera_placements_of(collects)
     if len(placements) > 1:
