@@ -78,6 +78,7 @@ def test_the_merge_keeps_crt_vla_trains_episode_order_and_its_split(tmp_path):
     assert record["held_out_episodes"] == sorted(held_out)
     assert sorted(record["train_episodes"] + record["held_out_episodes"]) == list(range(10))
     assert [d["first_episode"] for d in record["datasets"]] == [0, 5]
+    assert record["camera_placement"] == "metaworld"  # the collections' default
 
     merged = LeRobotDataset(REPO_ID, root=out)
     assert (merged.num_episodes, merged.num_frames) == (10, len(arrays.actions))

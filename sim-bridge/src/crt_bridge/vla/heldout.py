@@ -30,30 +30,61 @@ def draw_training_episodes(record: dict, seed: int) -> list[int]:
     return sorted(int(e) for e in rng.choice(record["train_episodes"], size=k, replace=False))
 
 
-def act_l1(loaded, data: Path, repo_id: str, episodes: list[int], batch_size: int, every: int) -> float:
-    """ACT's training L1, computed at inference, over every ``every``-th frame of ``episodes``."""
+class ChunkedFrames:
+    """The merged dataset's frames as ACT trains on them: each frame's observation with the next
+    ``chunk`` actions of its episode, the steps past its end flagged in ``action_is_pad``. (LeRobot's
+    own ``delta_timestamps`` query builds the same batch, but decodes every image of the rows whose
+    actions it reads: twenty images for one frame's chunk. Here the actions are read once.)"""
+
+    def __init__(self, data: Path, repo_id: str):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        from lerobot.utils.constants import ACTION
+
+        self.dataset = LeRobotDataset(repo_id, root=data)
+        self.actions = np.stack(self.dataset.hf_dataset.select_columns([ACTION]).with_format("numpy")[ACTION])
+        episodes = self.dataset.meta.episodes
+        self.bounds = {int(e): (int(a), int(b)) for e, a, b in
+                       zip(episodes["episode_index"], episodes["dataset_from_index"], episodes["dataset_to_index"],
+                           strict=True)}
+
+    def indices(self, episodes: list[int], every: int) -> list[int]:
+        """Every ``every``-th frame of each of ``episodes``, in order."""
+        return [i for e in episodes for i in range(*self.bounds[e])][::every]
+
+    def batch(self, indices: list[int], chunk: int) -> dict:
+        import torch
+        from lerobot.utils.constants import ACTION
+
+        rows = [self.dataset[i] for i in indices]
+        out = {key: torch.stack([row[key] for row in rows]) for key in rows[0] if torch.is_tensor(rows[0][key])}
+        out["task"] = [row["task"] for row in rows]
+        chunks, pads = [], []
+        for index, row in zip(indices, rows, strict=True):
+            _, end = self.bounds[int(row["episode_index"])]
+            steps = np.arange(index, index + chunk)
+            pads.append(steps >= end)
+            chunks.append(self.actions[np.minimum(steps, end - 1)])
+        out[ACTION] = torch.from_numpy(np.stack(chunks)).float()
+        out["action_is_pad"] = torch.from_numpy(np.stack(pads))
+        return out
+
+
+def act_l1(loaded, frames: ChunkedFrames, indices: list[int], batch_size: int) -> float:
+    """ACT's training L1, computed at inference, over the frames ``indices``."""
     import torch
-    from lerobot.datasets.factory import resolve_delta_timestamps
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.utils.constants import ACTION, OBS_IMAGES
 
     policy = loaded.policy
-    meta = LeRobotDatasetMetadata(repo_id, root=data)
-    dataset = LeRobotDataset(repo_id, root=data, episodes=episodes,
-                             delta_timestamps=resolve_delta_timestamps(policy.config, meta))
-    frames = torch.utils.data.Subset(dataset, range(0, len(dataset), every))
-    loader = torch.utils.data.DataLoader(frames, batch_size=batch_size, shuffle=False, num_workers=0)
-    total, count = 0.0, 0
+    total = 0.0
     with torch.no_grad():
-        for batch in loader:
-            batch = loaded.preprocessor(batch)
+        for start in range(0, len(indices), batch_size):
+            batch = loaded.preprocessor(frames.batch(indices[start : start + batch_size], policy.config.chunk_size))
             batch[OBS_IMAGES] = [batch[key] for key in policy.config.image_features]
             predicted, _ = policy.model(batch)
             error = torch.nn.functional.l1_loss(batch[ACTION], predicted, reduction="none")
             error = error * ~batch["action_is_pad"].unsqueeze(-1)
             total += float(error.mean(dim=(1, 2)).sum())
-            count += len(predicted)
-    return total / count
+    return total / len(indices)
 
 
 def checkpoint_step(path: Path) -> int | None:
@@ -87,6 +118,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"crt-vla-heldout: {args.data} holds nothing out (merged without --held-out-as)", file=sys.stderr)
         return 2
     training = draw_training_episodes(record, args.seed)
+    frames = ChunkedFrames(args.data, record["repo_id"])
+    held_out_frames = frames.indices(record["held_out_episodes"], args.every)
+    training_frames = frames.indices(training, args.every)
     for checkpoint in args.checkpoints:
         try:
             loaded = load_policy(str(checkpoint))
@@ -97,12 +131,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"crt-vla-heldout: {checkpoint} is a {loaded.type!r} policy; this scores ACT", file=sys.stderr)
             return 2
         row = {"checkpoint": str(checkpoint), "step": checkpoint_step(checkpoint),
-               "held_out_l1": round(act_l1(loaded, args.data, record["repo_id"], record["held_out_episodes"],
-                                           args.batch_size, args.every), 5),
-               "train_l1": round(act_l1(loaded, args.data, record["repo_id"], training, args.batch_size, args.every),
-                                 5),
-               "every": args.every,
-               "held_out_episodes": len(record["held_out_episodes"]), "train_episodes": len(training)}
+               "held_out_l1": round(act_l1(loaded, frames, held_out_frames, args.batch_size), 5),
+               "train_l1": round(act_l1(loaded, frames, training_frames, args.batch_size), 5),
+               "held_out_episodes": len(record["held_out_episodes"]), "train_episodes": len(training),
+               "frames_scored": [len(held_out_frames), len(training_frames)], "every": args.every}
         line = json.dumps(row)
         print(line, flush=True)
         if args.out:
