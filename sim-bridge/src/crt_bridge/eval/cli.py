@@ -45,7 +45,7 @@ from crt_bridge.eval.run import ConditionRunner, Episodes, FrameGrabber, Recordi
 from crt_bridge.eval.table import Condition, paper_conditions, success_rate
 from crt_bridge.logs import setup_logging
 from crt_bridge.restore.restorer import DEFAULT_THRESHOLD, detect_threshold
-from crt_bridge.sim import resolve_tasks
+from crt_bridge.sim import is_libero, resolve_tasks
 from crt_bridge.sim.bridge import BridgeConfig
 from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
 from crt_bridge.sim.seeds import purpose_of
@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         conditions = select_conditions(args)
         if args.episodes < 1:
             raise EvalError("--episodes must be at least 1")
-        if any(task.startswith("libero_10/") for task in tasks):
+        if any(map(is_libero, tasks)):
             purpose_of(args.seed)  # LIBERO's init states come from the seed's range: refuse a seed in none
         from crt_bridge.eval.protocol_run import check_policy_view
 
@@ -211,7 +211,7 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
     """Runs every condition not already in ``OUT/results.json`` (with ``--resume``), rewriting the
     outputs after each; returns the table and the whole run's per-hop latency."""
     args.out.mkdir(parents=True, exist_ok=True)
-    benchmark = "LIBERO-10" if tasks[0].startswith("libero_10/") else "Meta-World"
+    benchmark = "LIBERO-10" if is_libero(tasks[0]) else "Meta-World"
     model, detector = shipped_models(args, benchmark)
     threshold = args.threshold
     if threshold is None:

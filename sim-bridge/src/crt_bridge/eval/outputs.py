@@ -14,6 +14,7 @@ from crt_bridge.bus.hops import HopLatencies, write_report
 from crt_bridge.eval.graph import EvalError
 from crt_bridge.eval.restorer import totals
 from crt_bridge.eval.table import bar_plot, markdown_table, success_rate
+from crt_bridge.sim import is_libero
 
 
 def gated_rates(folder: Path | None) -> dict[str, float | None] | None:
@@ -78,7 +79,7 @@ def merge(folders: list[Path], out: Path, label: str, gated_from: Path | None = 
         })
     merged.update(totals(merged["conditions"]))
     out.mkdir(parents=True, exist_ok=True)
-    benchmark = "LIBERO-10" if merged["tasks"][0].startswith("libero_10/") else "Meta-World"
+    benchmark = "LIBERO-10" if is_libero(merged["tasks"][0]) else "Meta-World"
     table = write_outputs(out, merged, HopLatencies(), benchmark, label, gated_from)
     # Per-hop latency stays per run (each had its own bus and its own share of the CPU).
     sections = [f"## {folder.name} ({', '.join(run['tasks'])})\n\n" + (folder / "latency.md").read_text()

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from crt_bridge.eval.table import CLEAN, PAPER_CORRUPTIONS, Condition, paper_conditions
-from crt_bridge.sim import RENDER_QUALITIES
+from crt_bridge.sim import RENDER_QUALITIES, is_libero
 from crt_bridge.sim.camera_placements import CAMERA_PLACEMENTS, DEFAULT_PLACEMENT
 from crt_bridge.sim.seeds import INIT_STATES_OF, PURPOSES
 
@@ -172,7 +172,7 @@ def load(path: str | Path) -> Protocol:
     tasks = need(data, "tasks", list)
     if benchmark == "metaworld":
         tasks = [f"metaworld/{t}" if "/" not in t else t for t in tasks]
-    elif not all(isinstance(t, str) and t.startswith("libero_10/") for t in tasks):
+    elif not all(isinstance(t, str) and is_libero(t) for t in tasks):
         raise ProtocolError(f"{path}: LIBERO tasks are named libero_10/<index>, not {tasks}")
     if not tasks or len(set(tasks)) != len(tasks):
         raise ProtocolError(f"{path}: tasks must be a non-empty list without repeats")

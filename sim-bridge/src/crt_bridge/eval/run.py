@@ -21,7 +21,7 @@ from crt_bridge.bus.hops import HopLatencies
 from crt_bridge.bus.validate import DEFAULT_LIMITS, Rejection, decode_frame
 from crt_bridge.eval.restorer import RestorerTally, totals
 from crt_bridge.eval.table import Condition, success_rate
-from crt_bridge.sim import make_simulator
+from crt_bridge.sim import is_libero, make_simulator
 from crt_bridge.sim.bridge import Bridge, BridgeConfig
 from crt_bridge.sim.seeds import libero_scene, purpose_of
 
@@ -85,7 +85,7 @@ class Episodes:
     def scene(self, task: str, index: int) -> tuple[int, int] | None:
         """The scene of a task's ``index``-th episode: LIBERO's from the seed's range of init states;
         None for Meta-World, whose (seed, episode) is the scene."""
-        if not task.startswith("libero_10/"):
+        if not is_libero(task):
             return None
         return libero_scene(purpose_of(self.seed), self.seed, index)
 

@@ -101,6 +101,12 @@ def make_simulator(
 
 
 BENCHMARKS = ("mt50", "libero_10")
+LIBERO_PREFIX = "libero_10/"
+
+
+def is_libero(task: str) -> bool:
+    """A LIBERO-10 task (``libero_10/<index>``); every other task name is Meta-World's."""
+    return task.startswith(LIBERO_PREFIX)
 
 
 def resolve_tasks(tasks: list[str], benchmark: str | None) -> list[str]:
@@ -121,4 +127,4 @@ def resolve_tasks(tasks: list[str], benchmark: str | None) -> list[str]:
 
 def default_size(task: str) -> int:
     """The paper's resolution: 480² for Meta-World, 360² for LIBERO."""
-    return 360 if task.startswith("libero_10/") else 480
+    return 360 if is_libero(task) else 480

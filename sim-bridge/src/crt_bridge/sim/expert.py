@@ -25,6 +25,7 @@ import numpy as np
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, action_for, add_bus_arguments, keys, open_session_from_args
 from crt_bridge.logs import setup_logging
+from crt_bridge.sim import is_libero
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +86,7 @@ class Experts:
         self._libero: LiberoExperts | None = None
 
     def action(self, frame) -> np.ndarray:
-        if frame.task.startswith("libero_10/"):
+        if is_libero(frame.task):
             self._libero = self._libero or LiberoExperts()
             return self._libero.action(frame.task, frame.state, frame.episode, frame.step)
         self._metaworld = self._metaworld or MetaWorldExpert()
