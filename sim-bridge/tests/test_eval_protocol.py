@@ -129,13 +129,30 @@ def test_a_protocol_without_a_crt_is_the_policys_own_clean_condition(tmp_path):
     path.write_text(policy_only.format(name="p", purpose="dev", seeds="[500]", per_task=5))
     protocol = load(path)
     assert [c.name for c in protocol.conditions()] == ["clean"] and protocol.model is None
-    for extra in ('corruptions = ["water-drops"]', "gated = true"):
+    for extra in ('corruptions = ["water-drops"]', "gated = true", "unrestored = false"):
         path.write_text(policy_only.replace("[policy]", f"{extra}\n[policy]").format(
             name="p", purpose="dev", seeds="[500]", per_task=5))
         with pytest.raises(ProtocolError, match="need a \\[crt\\] table"):
             load(path)
     # With a CRT, the paper's twelve.
     assert len(load(write(tmp_path)).conditions()) == 12
+
+
+def test_a_second_crt_can_leave_out_the_cells_another_run_has(tmp_path):
+    # unrestored = false: clean, clean + CRT and each corruption + CRT; the unrestored corrupted
+    # cells are the first CRT's run's, on the same scenes.
+    path = tmp_path / "second.toml"
+    path.write_text(TEMPLATE.replace("[policy]", "unrestored = false\n[policy]").format(
+        name="t", purpose="dev", seeds="[500]", per_task=5))
+    conditions = load(path).conditions()
+    assert [c.name for c in conditions if not c.restored] == ["clean"]
+    assert len(conditions) == 7 and sum(c.restored for c in conditions) == 6
+    assert [c.name for c in conditions] == [c.name for c in load(write(tmp_path)).conditions()
+                                            if c.restored or c.name == "clean"]
+    path.write_text(TEMPLATE.replace("[policy]", 'unrestored = "no"\n[policy]').format(
+        name="t", purpose="dev", seeds="[500]", per_task=5))
+    with pytest.raises(ProtocolError, match="unrestored must be true or false"):
+        load(path)
 
 
 def test_scenes_are_distinct_in_the_simulator_too(gl, tmp_path):

@@ -33,6 +33,8 @@ with the fixtures placed from ``seed``; both cameras by default, and the rendere
     corruption_seed = 0
     corruptions = ["centered-square", "gaussian-noise:0.2", ...]   # default: the paper's five
     gated = true                          # also every +crt condition through crt-node's detect gate
+    unrestored = false                    # optional: leave out the corrupted cells without the CRT
+                                          # (another run on the same scenes has them; eval.compare pairs)
     [policy]
     path = "sim-bridge/checkpoints/metaworld-pixel"
     sha256 = "..."                        # crt_bridge.bus.health.directory_sha256 of the folder
@@ -110,14 +112,17 @@ class Protocol:
     # Where Meta-World's camera stands (crt_bridge.sim.camera_placements); None on LIBERO.
     camera_placement: str | None = DEFAULT_PLACEMENT
     render_quality: str | None = None  # None: the simulator's default (crt_bridge.sim.make_simulator)
+    unrestored: bool = True  # False: the corrupted cells without the CRT are left out
 
     def conditions(self) -> list[Condition]:
-        """The paper's twelve (clean, clean+crt, each corruption without and with the CRT), then,
-        when ``gated``, every +crt condition again through the detect gate; a protocol with no CRT
-        runs the clean condition alone."""
+        """The paper's twelve (clean, clean+crt, each corruption without and with the CRT; without
+        the unrestored corrupted cells when ``unrestored`` is off), then, when ``gated``, every +crt
+        condition again through the detect gate; a protocol with no CRT runs the clean condition
+        alone."""
         if self.model is None:
             return [Condition(CLEAN, False)]
-        plain = paper_conditions(self.corruptions)
+        plain = [c for c in paper_conditions(self.corruptions)
+                 if self.unrestored or c.restored or c.corruption == CLEAN]
         gated = [Condition(c.corruption, True, gate="detect") for c in plain if c.restored] if self.gated else []
         return plain + gated
 
@@ -190,9 +195,9 @@ def load(path: str | Path) -> Protocol:
         model, model_sha256 = REPO / need(crt, "model", str, "crt."), need(crt, "sha256", str, "crt.")
     else:
         # The policy's own protocol: what it reaches on clean frames, with nothing in its way.
-        if data.get("corruptions") or gated:
-            raise ProtocolError(f"{path}: corruptions and gated = true need a [crt] table (a protocol without "
-                                "one runs the clean condition alone)")
+        if data.get("corruptions") or gated or "unrestored" in data:
+            raise ProtocolError(f"{path}: corruptions, gated and unrestored need a [crt] table (a protocol "
+                                "without one runs the clean condition alone)")
         crt, corruptions, model, model_sha256 = {}, [], None, None
     scene_draw = data.get("scene_draw", "")
     if not isinstance(scene_draw, str):
@@ -215,6 +220,9 @@ def load(path: str | Path) -> Protocol:
     if benchmark == "metaworld" and render_quality == "default":
         raise ProtocolError(f"{path}: Meta-World renders with the fast settings only (render_quality = \"fast\" "
                             "or no key)")
+    unrestored = data.get("unrestored", True)
+    if not isinstance(unrestored, bool):
+        raise ProtocolError(f"{path}: unrestored must be true or false, not {unrestored!r}")
     detector = crt.get("detector")
     if gated and not detector:
         raise ProtocolError(f"{path}: gated = true needs crt.detector and crt.detector_sha256")
@@ -229,6 +237,7 @@ def load(path: str | Path) -> Protocol:
         detector_sha256=crt.get("detector_sha256") if detector else None,
         threshold=float(crt.get("threshold", 0.5)), source=data, sha256=hashlib.sha256(raw).hexdigest(),
         scene_draw=scene_draw, camera_placement=camera_placement, render_quality=render_quality,
+        unrestored=unrestored,
     )
 
 
