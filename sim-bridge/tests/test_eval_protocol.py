@@ -227,6 +227,16 @@ def test_the_summary_pairs_by_scene_and_the_table_says_what_the_json_says():
     assert "| t | 18/20 | 4/20 | 16/20 |" in table
 
 
+def test_a_crt_row_whose_unrestored_cell_is_another_runs_carries_no_test():
+    # unrestored = false: "noise" is not this run's condition, so noise+crt has nothing to pair with.
+    records = [{"condition": c, "task": "t", "episode": e, "success": e < 3} for c in ("clean", "noise+crt")
+               for e in range(5)]
+    summary = summarize(["clean", "noise+crt"], records)
+    assert "vs" not in summary[1] and (summary[1]["k"], summary[1]["n"]) == (3, 5)
+    # A run still under way (noise planned, none run yet) keeps the row's test, over 0 pairs.
+    assert summarize(["clean", "noise", "noise+crt"], records)[2]["vs"]["n"] == 0
+
+
 def test_committed_protocol_tables_are_what_their_json_makes():
     """A protocol run's table.md is rendered from its results.json: nothing edited by hand."""
     folders = [p.parent for p in (REPO / "results").glob("*/results.json")

@@ -37,9 +37,11 @@ def summarize(conditions: list[str], episodes: list[dict]) -> list[dict]:
         row = {"name": name, "k": k, "n": n, "success_rate": k / n if n else None, "wilson95": [low, high],
                "ratio_to_clean": (k / n) / clean_rate if n and clean_rate else None,
                "per_task": _per_task(outcomes)}
-        if "+crt" in name:
+        # The unrestored cell, unless this run left it to another (a protocol's unrestored = false):
+        # there is nothing here to pair with then, and no test to print.
+        if "+crt" in name and _base(name) in by_condition:
             against = _base(name)
-            test = paired(by_condition.get(against, {}), outcomes)
+            test = paired(by_condition[against], outcomes)
             row["vs"] = {"condition": against, "n": test.n, "gained": test.gained, "lost": test.lost,
                          "mcnemar_p": test.p, "significant": test.p < ALPHA}
         out.append(row)
