@@ -81,7 +81,8 @@ def main() -> int:
             (provenance / "dev" / run.name).mkdir(parents=True)
             for name in ("results.json", "table.md"):
                 shutil.copy(run / name, provenance / "dev" / run.name / name)
-    print(f"{args.out}: step {args.step}, {len(curve)} loss points, dev {sorted(p.name for p in (provenance / 'dev').iterdir()) if args.dev else []}")
+    dev = sorted(run.name for run in (provenance / "dev").iterdir()) if args.dev else []
+    print(f"{args.out}: step {args.step}, {len(curve)} loss points, dev {dev}")
     return 0
 
 
