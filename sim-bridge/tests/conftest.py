@@ -72,3 +72,14 @@ def tiny_demos(tmp_path) -> Path:
     write_lerobot(root, (episode(name) for name in ("reach", "push") for _ in range(3)),
                   repo_id="crt/test-train", cameras=["corner2"], size=size)
     return root
+
+
+@pytest.fixture
+def lerobot_offline(monkeypatch, tmp_path):
+    """LeRobot and its datasets confined to this test: no hub, LeRobot's home in the test's folder,
+    and the Arrow copy that ``datasets`` keeps of every parquet it reads there too, not in ~/.cache."""
+    import datasets
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "lerobot-home"))
+    monkeypatch.setattr(datasets.config, "HF_DATASETS_CACHE", tmp_path / "hf-datasets")

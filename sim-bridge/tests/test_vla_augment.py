@@ -8,7 +8,6 @@ stopped, and differs from the clean policy trained on the same data."""
 import json
 import subprocess
 
-import datasets
 import numpy as np
 import pytest
 from PIL import Image
@@ -19,11 +18,7 @@ from crt_bridge.vla import augment, train
 SIZE = 16
 
 
-@pytest.fixture(autouse=True)
-def offline(monkeypatch, tmp_path):
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "lerobot-home"))
-    monkeypatch.setattr(datasets.config, "HF_DATASETS_CACHE", tmp_path / "hf-datasets")
+pytestmark = pytest.mark.usefixtures("lerobot_offline")
 
 
 def synthetic_frames(episodes_per_task: int = 6, steps: int = 3) -> augment.Frames:

@@ -5,7 +5,6 @@ collector refuses test seeds; and the simulator's episodes land with their instr
 
 import json
 
-import datasets
 import numpy as np
 import pytest
 
@@ -18,12 +17,7 @@ CAMERAS = ["corner2", "gripperPOV"]
 REPO_ID = "crt/test-round-trip"
 
 
-@pytest.fixture(autouse=True)
-def offline(monkeypatch, tmp_path):
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "lerobot-home"))
-    # LeRobot reads parquet through datasets, which keeps an Arrow copy in its cache: here, not in ~/.cache.
-    monkeypatch.setattr(datasets.config, "HF_DATASETS_CACHE", tmp_path / "hf-datasets")
+pytestmark = pytest.mark.usefixtures("lerobot_offline")
 
 
 def synthetic(task: str, instruction: str, steps: int, seed: int, success: bool = True) -> Episode:

@@ -9,7 +9,6 @@ collection carries on after a stop and refuses other settings; one dataset holds
 import dataclasses
 import json
 
-import datasets
 import numpy as np
 import pytest
 
@@ -40,12 +39,7 @@ TASKS = {"libero_10/5": "pick up the book", "libero_10/0": "put both in the bask
 SETTINGS = {"benchmark": "libero_10", "size": SIZE, "argv": ["the", "command"]}
 
 
-@pytest.fixture(autouse=True)
-def offline(monkeypatch, tmp_path):
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "lerobot-home"))
-    # LeRobot reads parquet through datasets, which keeps an Arrow copy in its cache: here, not in ~/.cache.
-    monkeypatch.setattr(datasets.config, "HF_DATASETS_CACHE", tmp_path / "hf-datasets")
+pytestmark = pytest.mark.usefixtures("lerobot_offline")
 
 
 class Recording:

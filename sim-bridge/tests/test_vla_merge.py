@@ -10,7 +10,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import datasets
 import numpy as np
 import pytest
 
@@ -25,11 +24,7 @@ SIZE = 8
 REPO_ID = "crt/test-merge"
 
 
-@pytest.fixture(autouse=True)
-def offline(monkeypatch, tmp_path):
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "lerobot-home"))
-    monkeypatch.setattr(datasets.config, "HF_DATASETS_CACHE", tmp_path / "hf-datasets")
+pytestmark = pytest.mark.usefixtures("lerobot_offline")
 
 
 def episodes_of(task: str):

@@ -8,7 +8,6 @@ a run stopped and resumed ends with the same weights as one that never stopped. 
 import json
 from pathlib import Path
 
-import datasets
 import numpy as np
 import pytest
 import torch
@@ -30,12 +29,7 @@ INSTRUCTIONS = ["reach", "drawer close", "push"]
 REPO = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(autouse=True)
-def offline(monkeypatch, tmp_path):
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "lerobot-home"))
-    # LeRobot reads parquet through datasets, which keeps an Arrow copy in its cache: here, not in ~/.cache.
-    monkeypatch.setattr(datasets.config, "HF_DATASETS_CACHE", tmp_path / "hf-datasets")
+pytestmark = pytest.mark.usefixtures("lerobot_offline")
 
 
 def frame(instruction: str, step: int = 0, seed: int = 0):
