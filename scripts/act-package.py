@@ -76,13 +76,12 @@ def main() -> int:
     heldout = args.run / "heldout.jsonl"
     if heldout.is_file():
         shutil.copy(heldout, provenance / "heldout.jsonl")
-    if args.dev:
-        for run in sorted(d for d in args.dev.iterdir() if d.is_dir()):
-            (provenance / "dev" / run.name).mkdir(parents=True)
-            for name in ("results.json", "table.md"):
-                shutil.copy(run / name, provenance / "dev" / run.name / name)
-    dev = sorted(run.name for run in (provenance / "dev").iterdir()) if args.dev else []
-    print(f"{args.out}: step {args.step}, {len(curve)} loss points, dev {dev}")
+    dev_runs = sorted(d for d in args.dev.iterdir() if d.is_dir()) if args.dev else []
+    for run in dev_runs:
+        (provenance / "dev" / run.name).mkdir(parents=True)
+        for name in ("results.json", "table.md"):
+            shutil.copy(run / name, provenance / "dev" / run.name / name)
+    print(f"{args.out}: step {args.step}, {len(curve)} loss points, dev {[run.name for run in dev_runs]}")
     return 0
 
 

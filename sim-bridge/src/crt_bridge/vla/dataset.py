@@ -330,11 +330,8 @@ def load_training_arrays(root: Path | list[Path], cameras: list[str] | None = No
     quiet_datasets()
     sources = [Path(path) for path in root] if isinstance(root, list) else [Path(root)]
     roots = dataset_roots(sources)
-    collects = [_read_json(source / PROVENANCE) for source in sources]
-    placements = camera_placements_of(collects)
-    if len(placements) > 1:
-        raise ValueError(f"{[str(s) for s in sources]} mix Meta-World camera placements {sorted(placements)}: one "
-                         "policy learns one view")
+    collects = collection_records(sources)
+    placement = single_camera_placement(sources, collects)
     datasets = [_open_dataset(path) for path in roots]
     cameras, size = _image_keys(datasets, roots, cameras)
     keys = [f"{IMAGE_PREFIX}{camera}" for camera in cameras]
@@ -365,8 +362,8 @@ def load_training_arrays(root: Path | list[Path], cameras: list[str] | None = No
     meta = {"root": str(sources[0]) if len(sources) == 1 else [str(source) for source in sources],
             "repo_id": datasets[0].repo_id, "frames": n, "episodes": episode_offset, "cameras": list(cameras),
             "size": size, "collect": collects[0] if len(sources) == 1 else collects}
-    if placements:
-        meta["camera_placement"] = placements.pop()
+    if placement is not None:
+        meta["camera_placement"] = placement
     if len(roots) > 1:
         meta["datasets"] = [{"root": str(path), "frames": len(dataset.hf_dataset),
                              "episodes": dataset.meta.total_episodes} for path, dataset in zip(roots, datasets,
@@ -375,6 +372,21 @@ def load_training_arrays(root: Path | list[Path], cameras: list[str] | None = No
                           np.concatenate(parts[ACTION_KEY]).astype(np.float32),
                           np.concatenate(parts["episode_index"]), np.concatenate(parts["task_index"]),
                           instructions, cameras, size, meta)
+
+
+def collection_records(sources: list[Path]) -> list[dict | None]:
+    """Each source's ``collect.json`` (None where it has none)."""
+    return [_read_json(Path(source) / PROVENANCE) for source in sources]
+
+
+def single_camera_placement(sources: list[Path], collects: list[dict | None]) -> str | None:
+    """The one Meta-World camera placement the sources' collections (``collects``) used, None for
+    LIBERO or no record; sources that mix placements are refused."""
+    placements = camera_placements_of(collects)
+    if len(placements) > 1:
+        raise ValueError(f"{[str(s) for s in sources]} mix Meta-World camera placements {sorted(placements)}: one "
+                         "policy learns one view")
+    return placements.pop() if placements else None
 
 
 def camera_placements_of(collects: list[dict | None]) -> set[str]:

@@ -7,8 +7,9 @@ episodes they never saw, the validation curve ``lerobot-train`` itself does not 
 checkpoint is scored as it acts: in eval mode, so ACT's VAE encoder is off and the latent is the
 prior's zero, through its own preprocessor (the normaliser it was trained with). The score is
 ACT's own L1 (normalised action units, padded steps of a chunk counted as zero, averaged like
-its training ``l1_loss``) on every chunk (or every ``--every``-th) of the held-out episodes, and, for comparison on the
-same terms, on as many training episodes drawn with ``--seed``. One JSON line per checkpoint.
+its training ``l1_loss``) on every chunk (or every ``--every``-th) of the held-out episodes, and,
+for comparison on the same terms, on as many training episodes drawn with ``--seed``. One JSON
+line per checkpoint.
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from crt_bridge.vla.dataset import PROVENANCE, camera_placements_of, dataset_roots, quiet_datasets
+from crt_bridge.vla.dataset import collection_records, dataset_roots, quiet_datasets, single_camera_placement
 
 RECORD = "merge.json"
 
@@ -71,10 +71,7 @@ def merge(out: Path, sources: list[Path], *, repo_id: str = "crt/merged", held_o
     if out.exists():
         raise FileExistsError(f"{out} exists; merge into a new folder")
     roots = dataset_roots(sources)
-    placements = camera_placements_of([_collect_record(Path(source)) for source in sources])
-    if len(placements) > 1:
-        raise ValueError(f"{[str(s) for s in sources]} mix Meta-World camera placements {sorted(placements)}: one "
-                         "policy learns one view")
+    placement = single_camera_placement(sources, collection_records(sources))
     sizes = source_sizes(roots)
     held_out = held_out_of(held_out_as, sizes) if held_out_as else []
     aggregate_datasets([f"{repo_id}-part{i}" for i in range(len(roots))], repo_id, roots=roots, aggr_root=out)
@@ -84,17 +81,12 @@ def merge(out: Path, sources: list[Path], *, repo_id: str = "crt/merged", held_o
         raise RuntimeError(f"{out}: the merge holds {merged.total_episodes} episodes and {merged.total_frames} "
                            f"frames, the sources {total} and {sum(s['frames'] for s in sizes)}")
     record = {"repo_id": repo_id, "sources": [str(s) for s in sources], "datasets": sizes,
-              "camera_placement": placements.pop() if placements else None,
+              "camera_placement": placement,
               "episodes": total, "frames": merged.total_frames,
               "split_from": str(held_out_as) if held_out_as else None, "held_out_episodes": held_out,
               "train_episodes": sorted(set(range(total)) - set(held_out))}
     (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
     return record
-
-
-def _collect_record(source: Path) -> dict | None:
-    path = source / PROVENANCE
-    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def train_episodes(out: Path) -> str:
