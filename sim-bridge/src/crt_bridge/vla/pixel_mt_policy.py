@@ -18,11 +18,17 @@ same proprioception, the same random-shift augmentation, the same spatial soft-a
   order of the config's image features. With one camera it is the network the Meta-World
   checkpoints hold, weight for weight.
 
-Not here (yet): action chunking; the head predicts one action per frame, as ``crt_pixel`` does.
+- **Action chunks, optionally** (``chunk_size``, ``n_action_steps``; Zhao et al. 2023, ACT): the
+  head predicts the next ``chunk_size`` actions from one frame, trained on the expert's next
+  ``chunk_size`` actions (the steps past the episode's end masked out), and ``select_action`` plays
+  the first ``n_action_steps`` of a chunk before it looks again. A long episode then has fewer
+  decisions to compound errors over. The default, 1 and 1, is one action per frame, the network
+  every checkpoint before chunking holds (their ``config.json`` has neither key).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,6 +62,9 @@ class CrtPixelMtConfig(CrtPixelConfig):
     task_dim: int = 32
     # The vocabulary: the instructions it was trained on, sorted; the embedding row is the index.
     instructions: tuple[str, ...] = ()
+    # Actions predicted from one frame, and how many of them are played before the next prediction.
+    chunk_size: int = 1
+    n_action_steps: int = 1
 
     def __post_init__(self):
         super().__post_init__()
@@ -64,6 +73,13 @@ class CrtPixelMtConfig(CrtPixelConfig):
             raise ValueError("crt_pixel_mt needs the instructions it is trained on (config.instructions)")
         if len(set(self.instructions)) != len(self.instructions):
             raise ValueError(f"config.instructions has duplicates: {list(self.instructions)}")
+        if not 1 <= self.n_action_steps <= self.chunk_size:
+            raise ValueError(f"crt_pixel_mt needs 1 <= n_action_steps <= chunk_size; got n_action_steps "
+                             f"{self.n_action_steps}, chunk_size {self.chunk_size}")
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.chunk_size))
 
     def validate_features(self) -> None:
         if not self.image_features:
@@ -99,11 +115,13 @@ class PixelMtNet(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(cameras * 2 * c_in + state_dim + config.task_dim, config.hidden), nn.GELU(),
             nn.Linear(config.hidden, config.hidden), nn.GELU(),
-            nn.Linear(config.hidden, action_dim),
+            nn.Linear(config.hidden, config.chunk_size * action_dim),
         )
+        self.chunk_shape = (config.chunk_size, action_dim)
 
     def forward(self, images: list[Tensor], state: Tensor, task: Tensor) -> Tensor:
-        """``images``: one ``[B, 3, H, W]`` per camera; they go through the stem as one batch."""
+        """``images``: one ``[B, 3, H, W]`` per camera; they go through the stem as one batch.
+        Returns the action chunk, ``[B, chunk_size, A]``."""
         embedding = self.embedding(task)
         cameras, batch = len(images), state.shape[0]
         x = (torch.cat(images) - 0.5) / 0.25
@@ -116,7 +134,23 @@ class PixelMtNet(nn.Module):
                 x = F.gelu(x)
         # [cameras * B, 2C] -> [B, cameras * 2C]: each sample's cameras side by side.
         keypoints = spatial_soft_argmax(x).view(cameras, batch, -1).transpose(0, 1).reshape(batch, -1)
-        return torch.tanh(self.head(torch.cat([keypoints, state, embedding], dim=1)))
+        out = torch.tanh(self.head(torch.cat([keypoints, state, embedding], dim=1)))
+        return out.view(batch, *self.chunk_shape)
+
+
+def chunk_errors(pred: Tensor, target: Tensor, is_pad: Tensor | None = None) -> Tensor:
+    """Each sample's mean squared error over its chunk's real steps: ``pred`` ``[B, K, A]``, ``target``
+    ``[B, K, A]`` (or ``[B, A]``, a chunk of one), ``is_pad`` ``[B, K]`` true past the episode's end."""
+    if target.ndim == 2:
+        target = target[:, None]
+    target = target[:, : pred.shape[1]]
+    if target.shape != pred.shape:
+        raise ValueError(f"the target chunk {tuple(target.shape)} is shorter than the policy's {tuple(pred.shape)}")
+    squared = (pred - target).pow(2).mean(-1)  # [B, K]
+    if is_pad is None:
+        return squared.mean(1)
+    real = (~is_pad[:, : pred.shape[1]]).float()
+    return (squared * real).sum(1) / real.sum(1).clamp_min(1.0)
 
 
 class CrtPixelMtPolicy(PreTrainedPolicy):
@@ -130,6 +164,7 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
         self._index = {instruction: i for i, instruction in enumerate(config.instructions)}
         self.net = PixelMtNet(config, config.robot_state_feature.shape[0], config.action_feature.shape[0],
                               cameras=len(self.image_keys))
+        self._queue: deque[Tensor] = deque(maxlen=config.n_action_steps)
 
     def task_indices(self, tasks: list[str] | str | None, batch_size: int) -> Tensor:
         """The embedding rows of a batch's instructions; :class:`UnknownInstruction` for one the
@@ -148,7 +183,8 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
         return self.parameters()
 
     def reset(self) -> None:
-        """Stateless (one observation, one action): nothing is carried across steps."""
+        """Drops the actions left of the last chunk (a new episode looks afresh)."""
+        self._queue.clear()
 
     def _predict(self, batch: dict[str, Any], images: list[Tensor] | None = None) -> Tensor:
         images = [batch[key] for key in self.image_keys] if images is None else images
@@ -156,25 +192,30 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
-        return self._predict(batch)[:, None]  # [B, 1, A]: a chunk of one
+        return self._predict(batch)  # [B, chunk_size, A]
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        """The next action: a new chunk's first, or the one after the last played, up to
+        ``n_action_steps`` of each chunk."""
         self.eval()
-        return self._predict(batch)
+        if not self._queue:
+            chunk = self._predict(batch)[:, : self.config.n_action_steps]
+            self._queue.extend(chunk.transpose(0, 1))  # [B, A] per step
+        return self._queue.popleft()
 
     def forward(self, batch: dict[str, Any]) -> tuple[Tensor, dict]:
-        """MSE on the expert's action; the batch names each sample's task by its instruction
-        (``task``, a list of strings, as LeRobot's loader gives it)."""
+        """MSE on the expert's actions (``action``: ``[B, A]``, or ``[B, K, A]`` with ``action_is_pad``
+        for a chunk); the batch names each sample's task by its instruction (``task``, a list of
+        strings, as LeRobot's loader gives it)."""
         images = [batch[key] for key in self.image_keys]
         if self.training:  # each camera shifted on its own
             images = [random_shift(image, self.config.shift_pixels) for image in images]
         pred = self._predict(batch, images)
         target = batch[ACTION]
-        if target.ndim == 3:
-            target = target[:, 0]
-        loss = F.mse_loss(pred, target)
-        return loss, {"l1": (pred - target).abs().mean().item()}
+        loss = chunk_errors(pred, target, batch.get("action_is_pad")).mean()
+        first = target[:, 0] if target.ndim == 3 else target
+        return loss, {"l1": (pred[:, 0] - first).abs().mean().item()}
 
 
 def default_config(cameras: str | list[str], size: int, instructions: list[str], state_dim: int = 4,

@@ -137,6 +137,10 @@ def parser() -> argparse.ArgumentParser:
                    help="the augmentation twin: the share of training samples shown corrupted, each with its "
                    "episode's one of the paper's five (crt-corrupt, made once into OUT/augment/); 0: clean only")
     p.add_argument("--corruption-seed", type=int, default=0, help="seed of the corruptions' draws (--corrupt-share)")
+    p.add_argument("--chunk-size", type=int, default=1,
+                   help="crt_pixel_mt: actions predicted from one frame (the expert's next K are the target)")
+    p.add_argument("--n-action-steps", type=int, default=None,
+                   help="crt_pixel_mt: actions of a chunk played before the next prediction (default: the chunk)")
     p.add_argument("--time-budget-min", type=float, default=None,
                    help="stop after the epoch that passes it (resume later with --resume)")
     return p
@@ -154,7 +158,24 @@ def run_settings(args, samples: Samples, held_out: list[int]) -> dict:
         # Likewise only for a twin.
         settings["corrupt_share"] = str(args.corrupt_share)
         settings["corruption_seed"] = str(args.corruption_seed)
+    if args.chunk_size != 1:
+        # And for a chunked policy.
+        settings["chunk_size"] = str(args.chunk_size)
+        settings["n_action_steps"] = str(args.n_action_steps)
     return settings
+
+
+def chunk_rows(episodes: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each sample, the rows of its next ``chunk`` actions (``[N, chunk]``; past the episode's
+    end its last row again) and which of them are padding. The samples of an episode must be
+    consecutive rows, in step order, as a LeRobotDataset stores them."""
+    starts = np.flatnonzero(np.r_[True, episodes[1:] != episodes[:-1]])
+    if len(np.unique(episodes)) != len(starts):
+        raise ValueError("an episode's samples are not consecutive rows; action chunks need them in step order")
+    ends = np.r_[starts[1:], len(episodes)] - 1  # each run's last row
+    last = np.repeat(ends, np.diff(np.r_[starts, len(episodes)]))  # [N]: the sample's episode's last row
+    rows = np.arange(len(episodes))[:, None] + np.arange(chunk)[None, :]
+    return np.minimum(rows, last[:, None]), rows > last[:, None]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -175,6 +196,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"crt-vla-train: {err}", file=sys.stderr)
         return 2
     multitask = samples.instructions is not None
+    if args.n_action_steps is None:
+        args.n_action_steps = args.chunk_size
+    if args.chunk_size != 1 and not multitask:
+        print("crt-vla-train: --chunk-size is crt_pixel_mt's (LeRobotDataset data)", file=sys.stderr)
+        return 2
+    if not 1 <= args.n_action_steps <= args.chunk_size:
+        print(f"crt-vla-train: needs 1 <= --n-action-steps <= --chunk-size; got {args.n_action_steps}, "
+              f"{args.chunk_size}", file=sys.stderr)
+        return 2
     if args.val_fraction is None:
         args.val_fraction = 0.1 if multitask else 0.0
     held_out = split_episodes(samples, args.val_fraction, args.seed)
@@ -207,6 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if multitask:
         extra = {"channels": tuple(args.channels)} if args.channels else {}
+        extra.update(chunk_size=args.chunk_size, n_action_steps=args.n_action_steps)
         config = pixel_mt_policy.default_config(list(samples.cameras), samples.size, samples.instructions, lr=args.lr,
                                                 state_dim=samples.states.shape[1],
                                                 action_dim=samples.actions.shape[1], **extra)
@@ -240,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
             torch.randperm(n, generator=generator)
     state_mean, state_std = stats["observation.state"]["mean"], stats["observation.state"]["std"]
     task_ids = torch.from_numpy(samples.task_ids) if multitask else None
+    if args.chunk_size > 1:
+        rows, pads = (torch.from_numpy(a) for a in chunk_rows(samples.episodes, args.chunk_size))
 
     corrupted = None
     if args.corrupt_share:
@@ -267,6 +300,8 @@ def main(argv: list[str] | None = None) -> int:
             "observation.state": (states[idx] - state_mean) / state_std,
             "action": actions[idx],
         }
+        if args.chunk_size > 1:
+            batch["action"], batch["action_is_pad"] = actions[rows[idx]], pads[idx]
         for camera in samples.cameras:
             chosen = images[camera][idx] if pixels is None else torch.from_numpy(pixels[camera])
             batch[f"observation.images.{camera}"] = (chosen.float() / 255.0).contiguous(
@@ -345,15 +380,16 @@ def contiguous(optimizer):
 def validate(policy, batch_of, val_idx, batch_size: int, task_ids, instructions) -> dict:
     """Loss on the held-out episodes (no augmentation), in all and per task."""
     import torch
-    import torch.nn.functional as F
+
+    from crt_bridge.vla.pixel_mt_policy import chunk_errors
 
     policy.eval()
     errors = []
     with torch.no_grad():
         for i in range(0, len(val_idx), batch_size):
             batch = batch_of(val_idx[i : i + batch_size])
-            pred = policy.predict_action_chunk(batch)[:, 0]
-            errors.append(F.mse_loss(pred, batch["action"], reduction="none").mean(1))
+            pred = policy.predict_action_chunk(batch)
+            errors.append(chunk_errors(pred, batch["action"], batch.get("action_is_pad")))
     errors = torch.cat(errors)
     out = {"val_loss": float(errors.mean())}
     if task_ids is not None:
