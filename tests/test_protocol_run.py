@@ -95,6 +95,18 @@ def test_a_resumed_protocol_run_equals_an_uninterrupted_one(tmp_path, port, rust
     assert all(row["n"] == 2 for row in results["summary"])
     assert (resumed / "table.md").read_text() == markdown(results)
 
+    # What crt-node did, per condition, summed from each episode's counts (so a resumed run has
+    # them too): the always-gate rows restored every image; the dark-frame detector passes every
+    # bright Meta-World frame through, so the gated clean row restored none.
+    counts = results["crt_node_by_condition"]
+    assert counts["clean+crt"]["crt_frames_out"] > 0 and counts["clean+crt"]["gate_passed_through"] == 0
+    gated = counts["clean+crt@detect"]
+    assert gated["crt_frames_out"] > 0 and gated["gate_passed_through"] == gated["crt_frames_out"]
+    assert all(row["restore_failed"] == 0 for row in counts.values())
+    n = gated["crt_frames_out"]  # one camera
+    assert (f"Detect gate, images passed through unrestored: clean+crt@detect {n} of {n} (100.0 %); "
+            "centered-square+crt@detect") in (resumed / "table.md").read_text()
+
 
 def test_a_file_that_is_not_the_pinned_one_is_refused(tmp_path, port, rust_bin):
     wrong = protocol_file(tmp_path, model_sha="0" * 64)

@@ -283,7 +283,7 @@ def test_the_plot_draws_a_cell_at_100_percent(tmp_path):
 
 def test_restorer_losses_are_read_from_crt_vla_and_summed_over_episodes():
     from crt_bridge.eval.graph import EvalError
-    from crt_bridge.eval.restorer import counts_of, totals
+    from crt_bridge.eval.restorer import CRT_FIELDS, counts_of, crt_node_by_condition, totals
 
     settings = {"restorer_losses": "2", "restorer_returns": "1", "fallback_frames": "17", "episodes": "4"}
     assert counts_of(settings) == {"restorer_losses": 2, "restorer_returns": 1, "unrestored_steps": 17}
@@ -293,6 +293,16 @@ def test_restorer_losses_are_read_from_crt_vla_and_summed_over_episodes():
     # A record written before the counts existed (a resumed log) adds nothing.
     records = [{"restorer_losses": 1, "restorer_returns": 1, "unrestored_steps": 5}, {"success": True}]
     assert totals(records) == {"restorer_losses": 1, "restorer_returns": 1, "unrestored_steps": 5}
+    # crt-node's counts are summed only where every record has them: a missing reading is not a 0.
+    crt = {"crt_frames_out": 30, "gate_passed_through": 28, "restore_failed": 1}
+    assert totals([crt, crt]) == {"restorer_losses": 0, "restorer_returns": 0, "unrestored_steps": 0,
+                                  "crt_frames_out": 60, "gate_passed_through": 56, "restore_failed": 2}
+    assert "crt_frames_out" not in totals([crt, {}])
+    with pytest.raises(EvalError, match="crt-node reports images_failed"):
+        counts_of({"images_failed": "x"}, CRT_FIELDS, "crt-node")
+    by_condition = crt_node_by_condition(["a", "b", "c"], [{"condition": "a", **crt}, {"condition": "a", **crt},
+                                                           {"condition": "b", **crt}, {"condition": "b"}])
+    assert by_condition == {"a": {"crt_frames_out": 60, "gate_passed_through": 56, "restore_failed": 2}}
 
 
 def test_the_paper_table_sits_beside_ours_with_the_papers_own_ratios():

@@ -29,7 +29,7 @@ from crt_bridge.bus.session import frame_pool
 from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
 from crt_bridge.eval.protocol import REPO, PlannedEpisode, Protocol
 from crt_bridge.eval.report import bar_plot, markdown, summarize
-from crt_bridge.eval.restorer import RestorerTally, totals
+from crt_bridge.eval.restorer import RestorerTally, crt_node_by_condition, totals
 from crt_bridge.eval.run import RecordingActions
 from crt_bridge.eval.table import Condition
 from crt_bridge.sim import make_simulator
@@ -159,7 +159,7 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
         graph.ensure()
         frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge", shm=frame_pool())
         actions = RecordingActions(LatestSubscriber.actions(session, keys.ACTION))
-        restorer = RestorerTally(session)
+        restorer = RestorerTally(session, crt_node=plan.needs_crt)
         if not frames.wait_for_subscriber(30):
             raise EvalError("nobody subscribes robot/cam/raw (corrupt-node?)")
         bridge_config = BridgeConfig(action_timeout_s=action_timeout_s, max_steps=protocol.max_steps)
@@ -242,6 +242,7 @@ def write_outputs(protocol: Protocol, conditions: list[Condition], records: list
         "episodes": len(records),
         "timeouts": sum(r["timeouts"] for r in records),
         **totals(records),
+        "crt_node_by_condition": crt_node_by_condition(names, records),
         "episodes_per_minute": {name: round(60 * count[name] / wall[name], 2) if wall[name] else None
                                 for name in names},
         "summary": summarize(names, records),

@@ -58,6 +58,24 @@ def _per_task(outcomes: dict[tuple[str, int], bool]) -> dict[str, list[int]]:
     return tasks
 
 
+def _gate_lines(results: dict, cameras: int) -> list[str]:
+    """What the detect gate did in each gated condition: images it passed through unrestored, of
+    those crt-node published (results written before crt-node's counts were recorded have none)."""
+    by_condition = results.get("crt_node_by_condition", {})
+    counts = {row["name"]: by_condition[row["name"]] for row in results["summary"]
+              if row["name"].endswith("@detect") and row["name"] in by_condition}  # in the table's order
+    if not counts:
+        return []
+    cells = []
+    for name, row in counts.items():
+        images = row["crt_frames_out"] * cameras
+        share = f" ({100 * row['gate_passed_through'] / images:.1f} %)" if images else ""
+        cells.append(f"{name} {row['gate_passed_through']} of {images}{share}")
+    failed = sum(row["restore_failed"] for row in counts.values())
+    return ["", f"Detect gate, images passed through unrestored: {'; '.join(cells)}. Restorations failed: "
+                f"{failed}."]
+
+
 def _per_task_lines(summary: list[dict]) -> list[str]:
     """A task x condition table of k/n (results written before it was recorded have none)."""
     if not summary or any("per_task" not in row for row in summary):
@@ -112,6 +130,7 @@ def markdown(results: dict) -> str:
               f"{results['timeouts']} lockstep timeouts in {results['episodes']} episodes. Episodes/min: one "
               "condition's episodes over their wall time (simulation, bus, restoration and policy; this "
               "machine's 2 cores)."]
+    lines += _gate_lines(results, len(cameras_of(protocol)))
     lines += _per_task_lines(results["summary"])
     return "\n".join(lines) + "\n"
 
