@@ -253,7 +253,8 @@ def evaluate(args, argv, tasks: list[str], conditions: list[Condition]) -> tuple
         episodes = Episodes(tasks=tasks, per_task=args.episodes, seed=args.seed, size=args.size, cameras=args.camera,
                             bridge=BridgeConfig(action_timeout_s=args.action_timeout_s, max_steps=args.max_steps),
                             camera_placement=args.camera_placement)
-        runner = ConditionRunner(frames, actions, episodes, on_episode, RestorerTally(session, crt_node=graph.plan.needs_crt))
+        tally = RestorerTally(session, crt_node=graph.plan.needs_crt)
+        runner = ConditionRunner(frames, actions, episodes, on_episode, tally)
         for condition in conditions:
             if condition.name in done:
                 results["conditions"].append(done[condition.name])
