@@ -21,10 +21,11 @@ FIVE = {"centered-square", "gaussian-noise:0.2", "horizontal-lines:0.2", "horizo
 DEFAULT_PARAMETERS = {"centered-square": "0.3", "water-drops": "8"}
 # Each model, the sample of the test set of the frames it was trained on: the shipped Meta-World CRT
 # sees the ten-task policy's view (LeRobot's camera placement); the 128² ViT it replaced, and its int8
-# twin, saw Meta-World's own camera pose. The conv net has no int8 twin: crt-quantize quantises
-# MatMul/Gemm, and it has none.
-SAMPLES = {"metaworld": "metaworld-near", "libero": "libero", "metaworld-128-gated": "metaworld",
-           "metaworld-128-gated-int8": "metaworld", "libero-int8": "libero"}
+# twin, saw Meta-World's own camera pose. The shipped LIBERO CRT saw the scripted expert's task
+# demonstrations; the 128² ViT it replaced (and its twin), arm sweeps. The conv nets have no int8
+# twin: crt-quantize quantises MatMul/Gemm, and they have none.
+SAMPLES = {"metaworld": "metaworld-near", "libero": "libero-demo", "metaworld-128-gated": "metaworld",
+           "metaworld-128-gated-int8": "metaworld", "libero-128-gated": "libero", "libero-128-gated-int8": "libero"}
 
 
 def canonical(spec: str) -> str:
@@ -44,14 +45,16 @@ def test_every_crt_here_beats_the_corrupted_input_on_all_five(model):
         assert crt["psnr"] > identity["psnr"], (model, corruption, crt["psnr"], identity["psnr"])
 
 
-def test_the_shipped_metaworld_crt_beats_every_blind_baseline_with_a_margin():
+@pytest.mark.parametrize("benchmark", ["metaworld", "libero"])
+def test_the_shipped_crt_beats_every_blind_baseline_with_a_margin(benchmark):
     """Issue #15's bar on the sample of its test set: above the input, the median filter and
     non-local means on every corruption, with room (1 dB over the input, 0.5 dB over the filters;
-    measured at shipping: >= 2.0 dB and >= 1.9 dB), and no more than 1 dB under Telea given the
-    true mask on the lines (measured: above it)."""
+    measured at shipping: Meta-World >= 2.0 dB and >= 1.9 dB, LIBERO >= 1.8 dB and >= 2.0 dB), and no
+    more than 1 dB under Telea given the true mask on the lines (measured: above it on both, by
+    0.3-0.5 dB on LIBERO)."""
     methods = {name: BASELINES[name] for name in ("identity", "median", "nlm", "telea")}
-    methods["crt"] = OnnxRestorer(str(MODELS / "metaworld.onnx"))
-    results = evaluate([str(FRAMES / "metaworld-near")], methods, limit=None, split="all")
+    methods["crt"] = OnnxRestorer(str(MODELS / f"{benchmark}.onnx"))
+    results = evaluate([str(FRAMES / SAMPLES[benchmark])], methods, limit=None, split="all")
     for corruption, by_method in results.items():
         crt = by_method["crt"]["psnr"]
         assert crt >= by_method["identity"]["psnr"] + 1.0, (corruption, by_method)
@@ -70,7 +73,7 @@ def test_shipped_crt_metadata_says_what_it_is(benchmark):
     assert ("LIBERO" if benchmark == "libero" else "Meta-World") in meta["crt.training_data"]
 
 
-@pytest.mark.parametrize("model", ["metaworld-128-gated", "libero"])
+@pytest.mark.parametrize("model", ["metaworld-128-gated", "libero-128-gated"])
 def test_int8_twins_say_what_they_cost_and_cost_at_most_a_tenth_of_a_db(model):
     meta = {p.key: p.value for p in onnx.load(str(MODELS / f"{model}-int8.onnx")).metadata_props}
     fp32 = {p.key: p.value for p in onnx.load(str(MODELS / f"{model}.onnx")).metadata_props}

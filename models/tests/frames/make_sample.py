@@ -5,7 +5,9 @@
 `metaworld` and `libero` are the first shipped CRTs' test sets (models/data/{mw128test,libero128test}-*,
 128², Meta-World's camera pose) and the detectors' sample; `metaworld-near` is the ten-task policy's
 test set from LeRobot's camera placement (models/data/mt10near-120test-*, 120²), the one the shipped
-Meta-World CRT is judged on since it was trained on that view.
+Meta-World CRT is judged on since it was trained on that view; `libero-demo` is the LIBERO-10
+demonstrations' test set (models/data/libero-demo-128test-*, init states 35-49, both cameras,
+128², the closed loop's fast render), the one the shipped LIBERO CRT is judged on.
 
 For each benchmark and each of the paper's five corruptions, the same evenly spaced 6 pairs that
 `crt-eval-restore --limit 6` scores (no choosing), copied with one `pairs.jsonl` per benchmark.
@@ -19,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[3]
-SETS = {"metaworld": "mw128test", "libero": "libero128test", "metaworld-near": "mt10near-120test"}
+SETS = {"metaworld": "mw128test", "libero": "libero128test", "metaworld-near": "mt10near-120test",
+        "libero-demo": "libero-demo-128test"}
 CORRUPTIONS = ("centered-square", "gaussian-noise_0.2", "horizontal-lines_0.2", "horizontal-lines_0.5", "water-drops")
 PER_CORRUPTION = 6
 
