@@ -134,18 +134,23 @@ def test_the_committed_one_camera_checkpoints_load_weight_for_weight():
         policy.load_state_dict(load_file(str(root / "model.safetensors")), strict=True)  # raises on a mismatch
 
 
-def test_the_committed_libero_checkpoint_loads_strict_and_acts_on_both_cameras():
-    """sim-bridge/checkpoints/libero10-3task: every weight in place, both 128² cameras and the bus's
+@pytest.mark.parametrize("name", ["libero10-3task", "libero10-3task-chunk10"])
+def test_the_committed_libero_checkpoints_load_strict_and_act_on_both_cameras(name):
+    """sim-bridge/checkpoints/libero10-3task*: every weight in place, both 128² cameras and the bus's
     state in (9 floats, the 8-d proprioception taken from them), a 7-d action out for each of its
-    three instructions, the same action twice."""
+    three instructions, the same action twice (a chunked policy starts a fresh chunk after a reset)."""
     from safetensors.torch import load_file
 
-    root = REPO / "sim-bridge" / "checkpoints" / "libero10-3task"
+    root = REPO / "sim-bridge" / "checkpoints" / name
     loaded = load_policy(str(root))
     loaded.policy.load_state_dict(load_file(str(root / "model.safetensors")), strict=True)
     assert list(loaded.policy.config.image_features) == [f"observation.images.{c}" for c in LIBERO_CAMERAS]
-    instructions = json.loads((root / "provenance" / "training.json").read_text())["instructions"]
+    training = json.loads((root / "provenance" / "training.json").read_text())
+    instructions = training["instructions"]
     assert len(instructions) == 3
+    # The chunk the policy plays is the one it was trained with (a run without one: a chunk of one).
+    chunk = int(training["settings"].get("chunk_size", 1))
+    assert loaded.policy.config.chunk_size == chunk
     rng = np.random.default_rng(0)
     images = {camera: rng.integers(0, 256, (128, 128, 3), dtype=np.uint8) for camera in LIBERO_CAMERAS}
     for instruction in instructions:
