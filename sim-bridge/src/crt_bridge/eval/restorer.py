@@ -9,7 +9,8 @@ and the images whose restoration failed (``messages.out``, ``images_passed_throu
 ``images_failed``). An episode's share is the difference of the readings after the episode before
 it and after itself: in lockstep the bridge has the action of an episode's last step when the
 episode ends, so both nodes have counted that episode by then, and between episodes no frame goes
-round. A crt-vla that reports no such counts (one without the failover) counts as zero; a record
+round. (In an unrestored condition crt-node is off the lockstep path, so its count of an episode can
+be a frame off at the episode's edges; a condition's sum is still every frame it restored.) A crt-vla that reports no such counts (one without the failover) counts as zero; a record
 made without crt-node's counts has none, and its sums say so by leaving them out.
 """
 
