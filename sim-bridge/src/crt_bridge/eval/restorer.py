@@ -10,8 +10,9 @@ and the images whose restoration failed (``messages.out``, ``images_passed_throu
 it and after itself: in lockstep the bridge has the action of an episode's last step when the
 episode ends, so both nodes have counted that episode by then, and between episodes no frame goes
 round. (In an unrestored condition crt-node is off the lockstep path, so its count of an episode can
-be a frame off at the episode's edges; a condition's sum is still every frame it restored.) A crt-vla that reports no such counts (one without the failover) counts as zero; a record
-made without crt-node's counts has none, and its sums say so by leaving them out.
+be a frame off at the episode's edges; the condition's sum still holds every frame it handled.) A
+crt-vla that reports no such counts (one without the failover) counts as zero; a record made
+without crt-node's counts has none, and its sums say so by leaving them out.
 """
 
 from __future__ import annotations
