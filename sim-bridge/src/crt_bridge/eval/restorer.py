@@ -47,19 +47,21 @@ def totals(records: Iterable[dict]) -> dict[str, int]:
     0); crt-node's only where every record has them, so a sum never counts missing readings as 0."""
     records = list(records)
     out = {field: sum(record.get(field, 0) for record in records) for field in FIELDS}
-    if records and all(field in record for record in records for field in CRT_FIELDS):
-        out |= {field: sum(record[field] for record in records) for field in CRT_FIELDS}
-    return out
+    return out | (crt_node_sums(records) or {})
+
+
+def crt_node_sums(records: list[dict]) -> dict[str, int] | None:
+    """crt-node's counts summed over ``records``; None unless every record has them."""
+    if not records or not all(field in record for record in records for field in CRT_FIELDS):
+        return None
+    return {field: sum(record[field] for record in records) for field in CRT_FIELDS}
 
 
 def crt_node_by_condition(conditions: list[str], records: list[dict]) -> dict[str, dict[str, int]]:
     """crt-node's counts summed per condition, for the conditions whose every record has them."""
-    out = {}
-    for name in conditions:
-        mine = [record for record in records if record["condition"] == name]
-        if mine and all(field in record for record in mine for field in CRT_FIELDS):
-            out[name] = {field: sum(record[field] for record in mine) for field in CRT_FIELDS}
-    return out
+    sums = {name: crt_node_sums([record for record in records if record["condition"] == name])
+            for name in conditions}
+    return {name: counts for name, counts in sums.items() if counts is not None}
 
 
 class RestorerTally:

@@ -53,6 +53,13 @@ class UnknownInstruction(ValueError):
     """An instruction the policy was not trained on."""
 
 
+def check_chunking(chunk_size: int, n_action_steps: int) -> None:
+    """A chunk plays at least one of its actions and at most all of them."""
+    if not 1 <= n_action_steps <= chunk_size:
+        raise ValueError(f"crt_pixel_mt needs 1 <= n_action_steps <= chunk_size; got n_action_steps "
+                         f"{n_action_steps}, chunk_size {chunk_size}")
+
+
 @PreTrainedConfig.register_subclass("crt_pixel_mt")
 @dataclass
 class CrtPixelMtConfig(CrtPixelConfig):
@@ -73,9 +80,7 @@ class CrtPixelMtConfig(CrtPixelConfig):
             raise ValueError("crt_pixel_mt needs the instructions it is trained on (config.instructions)")
         if len(set(self.instructions)) != len(self.instructions):
             raise ValueError(f"config.instructions has duplicates: {list(self.instructions)}")
-        if not 1 <= self.n_action_steps <= self.chunk_size:
-            raise ValueError(f"crt_pixel_mt needs 1 <= n_action_steps <= chunk_size; got n_action_steps "
-                             f"{self.n_action_steps}, chunk_size {self.chunk_size}")
+        check_chunking(self.chunk_size, self.n_action_steps)
 
     @property
     def action_delta_indices(self) -> list[int]:

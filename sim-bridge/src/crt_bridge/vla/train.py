@@ -190,20 +190,21 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
+    if args.n_action_steps is None:
+        args.n_action_steps = args.chunk_size
+    try:  # before the data are decoded: the config would refuse it only after
+        pixel_mt_policy.check_chunking(args.chunk_size, args.n_action_steps)
+    except ValueError as err:
+        print(f"crt-vla-train: {err} (--chunk-size, --n-action-steps)", file=sys.stderr)
+        return 2
     try:
         samples = load_data(args.data, args.camera)
     except (ValueError, FileNotFoundError) as err:
         print(f"crt-vla-train: {err}", file=sys.stderr)
         return 2
     multitask = samples.instructions is not None
-    if args.n_action_steps is None:
-        args.n_action_steps = args.chunk_size
     if args.chunk_size != 1 and not multitask:
         print("crt-vla-train: --chunk-size is crt_pixel_mt's (LeRobotDataset data)", file=sys.stderr)
-        return 2
-    if not 1 <= args.n_action_steps <= args.chunk_size:
-        print(f"crt-vla-train: needs 1 <= --n-action-steps <= --chunk-size; got {args.n_action_steps}, "
-              f"{args.chunk_size}", file=sys.stderr)
         return 2
     if args.val_fraction is None:
         args.val_fraction = 0.1 if multitask else 0.0
