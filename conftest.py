@@ -27,6 +27,14 @@ def port() -> int:
 
 
 @pytest.fixture
+def another_port(port) -> int:
+    """A second fresh port, for a test that runs two buses side by side."""
+    while (other := free_port()) == port:
+        pass
+    return other
+
+
+@pytest.fixture
 def spawn():
     """Starts processes and guarantees they are gone after the test."""
     started: list[subprocess.Popen] = []

@@ -1,5 +1,6 @@
-"""``crt-eval --protocol`` end to end on a loopback bus: a small dev protocol, run whole and run
-interrupted then resumed, gives the same episodes; a file that is not the pinned one is refused."""
+"""``crt-eval --protocol`` end to end on a loopback bus: a small dev protocol, run whole, run
+interrupted then resumed, and run as two shards side by side, gives the same episodes; a file that
+is not the pinned one is refused."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from crt_bridge.bus.health import directory_sha256, file_sha256
 
@@ -50,12 +53,14 @@ def protocol_file(tmp_path: Path, model_sha: str | None = None) -> Path:
     return path
 
 
+def crt_eval_command(protocol: Path, out: Path, port: int, bin_dir: str, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "crt_bridge.eval.cli", "--protocol", str(protocol), "--out", str(out),
+            "--zenoh-port", str(port), "--bin-dir", bin_dir, "--no-progress", *extra]
+
+
 def crt_eval(protocol: Path, out: Path, port: int, bin_dir: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "crt_bridge.eval.cli", "--protocol", str(protocol), "--out", str(out),
-         "--zenoh-port", str(port), "--bin-dir", bin_dir, "--no-progress"],
-        capture_output=True, text=True, timeout=600,
-    )
+    return subprocess.run(crt_eval_command(protocol, out, port, bin_dir), capture_output=True, text=True,
+                          timeout=600)
 
 
 def episodes(out: Path) -> list[tuple]:
@@ -106,6 +111,43 @@ def test_a_resumed_protocol_run_equals_an_uninterrupted_one(tmp_path, port, rust
     n = gated["crt_frames_out"]  # one camera
     assert (f"Detect gate, images passed through unrestored: clean+crt@detect {n} of {n} (100.0 %); "
             "centered-square+crt@detect") in (resumed / "table.md").read_text()
+
+
+def test_two_shards_side_by_side_give_the_whole_run(tmp_path, port, another_port, rust_bin):
+    """Two shards, each on its own bus, appending to one folder at once: together they hold every
+    episode of an uninterrupted run, each once, and the outputs are of the whole log."""
+    from crt_bridge.eval.report import markdown
+
+    protocol = protocol_file(tmp_path)
+    bin_dir = str(Path(rust_bin("crt-node")).parent)
+    whole = crt_eval(protocol, tmp_path / "whole", port, bin_dir)
+    assert whole.returncode == 0, whole.stderr[-3000:]
+
+    shared = tmp_path / "sharded"
+    shards = [subprocess.Popen(crt_eval_command(protocol, shared, shard_port, bin_dir, "--shard", f"{i}/2"),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+              for i, shard_port in ((1, port), (2, another_port))]
+    for shard in shards:
+        _, err = shard.communicate(timeout=600)
+        assert shard.returncode == 0, err[-3000:]
+    assert episodes(shared) == episodes(tmp_path / "whole")
+    results = json.loads((shared / "results.json").read_text())
+    assert results["episodes"] == 12 and all(row["n"] == 2 for row in results["summary"])
+    assert set(results["nodes"]) == {"always", "detect"}
+    assert (shared / "table.md").read_text() == markdown(results)
+
+
+def test_a_shard_is_written_i_of_n():
+    from crt_bridge.eval.protocol_run import Shard
+    from crt_bridge.eval.table import Condition
+
+    conditions = [Condition(name, False) for name in ("a", "b", "c", "d", "e")]
+    assert [c.corruption for c in Shard.parse("1/2").take(conditions)] == ["a", "c", "e"]
+    assert [c.corruption for c in Shard.parse("2/2").take(conditions)] == ["b", "d"]
+    assert Shard().take(conditions) == conditions
+    for wrong in ("0/2", "3/2", "2", "a/b"):
+        with pytest.raises(ValueError, match="--shard"):
+            Shard.parse(wrong)
 
 
 def test_a_file_that_is_not_the_pinned_one_is_refused(tmp_path, port, rust_bin):

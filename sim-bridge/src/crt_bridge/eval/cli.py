@@ -66,6 +66,8 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="crt-eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--protocol", type=Path, help="run a protocol file (eval/protocols/*.toml): its tasks, scenes, "
                    "step cap, conditions, policy and CRT; OUT/episodes.jsonl is appended to and resumed")
+    p.add_argument("--shard", metavar="I/N", help="with --protocol: run only every Nth condition from the Ith, "
+                   "beside the other shards (each on its own --zenoh-port, all with the same --out)")
     p.add_argument("--task", action="append", default=[], help="repeatable; bare names are Meta-World")
     p.add_argument("--benchmark", choices=["mt50", "libero_10"])
     p.add_argument("--episodes", type=int, default=10, help="per task")
@@ -154,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.protocol:
             return run_protocol_command(args)
+        if args.shard:
+            raise EvalError("--shard splits a protocol run: give it with --protocol")
         tasks = resolve_tasks(args.task, args.benchmark)
         conditions = select_conditions(args)
         if args.episodes < 1:
@@ -182,11 +186,12 @@ def main(argv: list[str] | None = None) -> int:
 def run_protocol_command(args) -> int:
     """``--protocol FILE``: everything comes from the file; only where the nodes are is ours."""
     from crt_bridge.eval.protocol import ProtocolError, load
-    from crt_bridge.eval.protocol_run import run_protocol
+    from crt_bridge.eval.protocol_run import Shard, run_protocol
 
     try:
         protocol = load(args.protocol)
-    except ProtocolError as err:
+        shard = Shard.parse(args.shard) if args.shard else Shard()
+    except (ProtocolError, ValueError) as err:
         print(f"crt-eval: {err}", file=sys.stderr)
         return 2
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -194,7 +199,7 @@ def run_protocol_command(args) -> int:
     bar = progress(total, args.no_progress)
     try:
         results = run_protocol(protocol, args.out, zenoh_port=args.zenoh_port, bin_dir=args.bin_dir,
-                               crt_threads=args.crt_threads, action_timeout_s=args.action_timeout_s,
+                               crt_threads=args.crt_threads, action_timeout_s=args.action_timeout_s, shard=shard,
                                on_episode=lambda name, done: (bar.update(done - bar.n), bar.set_postfix_str(name)))
     except EvalError as err:
         print(f"crt-eval: {err}", file=sys.stderr)

@@ -7,6 +7,11 @@ nothing is lost. A log belongs to one protocol file (its sha256): resuming under
 ``results.json``, ``table.md`` and ``table.png`` are rewritten from the log after every condition
 (:mod:`crt_bridge.eval.report`).
 
+A run may be split into shards (``--shard I/N``), each its own process on its own bus port,
+taking every Nth condition: the bus is lockstep, so one run keeps about one core busy and a
+second shard uses the other. Shards share the folder: every read and write of the log and the
+outputs holds a lock on it, and the outputs are always written from the whole log.
+
 Before anything runs, the files the protocol names must have the sha256 it pins, and every node
 found running must report (``NodeHealth``) the same model, detector, threshold, gate and policy;
 within a task no scene may repeat (checked on the simulator's own placement, not on ids).
@@ -14,13 +19,16 @@ within a task no scene may repeat (checked on the simulator's own placement, not
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import hashlib
 import json
 import logging
+import os
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, open_session
@@ -39,12 +47,38 @@ log = logging.getLogger("crt-eval")
 LOG = "episodes.jsonl"
 
 
-def git_revision() -> str:
+def git_revision(out: Path | None = None) -> str:
+    """HEAD, marked ``+uncommitted`` when tracked files differ from it; the run's own folder does
+    not count (a resumed run's log is committed as it grows, and is always ahead of HEAD)."""
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True).stdout.strip()
 
     revision = git("rev-parse", "--short", "HEAD") or "unknown"
-    return revision + ("+uncommitted" if git("status", "--porcelain", "--untracked-files=no") else "")
+    paths = ["--", "."]
+    if out is not None and out.resolve().is_relative_to(REPO):
+        paths.append(f":(exclude){out.resolve().relative_to(REPO)}")
+    return revision + ("+uncommitted" if git("status", "--porcelain", "--untracked-files=no", *paths) else "")
+
+
+@dataclasses.dataclass(frozen=True)
+class Shard:
+    """Shard ``index`` of ``count`` (from 1): the conditions at index, index + count, ..."""
+
+    index: int = 1
+    count: int = 1
+
+    @classmethod
+    def parse(cls, text: str) -> Shard:
+        try:
+            index, count = (int(part) for part in text.split("/"))
+        except ValueError:
+            raise ValueError(f"--shard {text!r}: write it I/N, e.g. 1/2") from None
+        if not 1 <= index <= count:
+            raise ValueError(f"--shard {text!r}: I must be between 1 and N")
+        return cls(index, count)
+
+    def take(self, conditions: list[Condition]) -> list[Condition]:
+        return conditions[self.index - 1::self.count]
 
 
 def scene_hash(info: dict) -> str:
@@ -56,25 +90,46 @@ def scene_hash(info: dict) -> str:
 
 
 class EpisodeLog:
-    """OUT/episodes.jsonl: read on start, appended to (and flushed) after every episode."""
+    """OUT/episodes.jsonl: read on start, appended to (and flushed) after every episode.
+
+    ``records`` are the episodes this process knows: the log as it was on start, plus its own.
+    Shards of the run append to the same file; :meth:`read` gives everyone's."""
 
     def __init__(self, path: Path, protocol: Protocol):
         self.path = path
-        self.records: list[dict] = []
-        if path.exists():
-            for number, line in enumerate(path.read_text().splitlines(), start=1):
-                if not line.strip():
-                    continue
-                record = json.loads(line)
-                if record["protocol_sha256"] != protocol.sha256:
-                    raise EvalError(f"{path}:{number} belongs to another protocol (sha256 "
-                                    f"{record['protocol_sha256'][:16]}, this one {protocol.sha256[:16]}): "
-                                    "pick a new --out")
-                self.records.append(record)
+        self.protocol = protocol
+        with self.locked():
+            self.records = self.read()
         self._done = {(r["condition"], r["task"], r["episode"]) for r in self.records}
         self._scenes: dict[tuple[str, str], dict[str, int]] = {}
         for record in self.records:
             self._scenes.setdefault((record["condition"], record["task"]), {})[record["scene_hash"]] = record["episode"]
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """Holds the run folder's lock (a flock on the folder itself, so no lock file is left)."""
+        folder = os.open(self.path.parent, os.O_RDONLY)
+        try:
+            fcntl.flock(folder, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(folder)  # closing the descriptor releases the lock
+
+    def read(self) -> list[dict]:
+        """Every episode in the file now, this shard's and the others' (call it holding :meth:`locked`)."""
+        records = []
+        if not self.path.exists():
+            return records
+        for number, line in enumerate(self.path.read_text().splitlines(), start=1):
+            if not line.strip():
+                continue
+            record = json.loads(line)
+            if record["protocol_sha256"] != self.protocol.sha256:
+                raise EvalError(f"{self.path}:{number} belongs to another protocol (sha256 "
+                                f"{record['protocol_sha256'][:16]}, this one {self.protocol.sha256[:16]}): "
+                                "pick a new --out")
+            records.append(record)
+        return records
 
     def done(self, condition: str, task: str, episode: int) -> bool:
         return (condition, task, episode) in self._done
@@ -86,7 +141,7 @@ class EpisodeLog:
                             f"{seen[record['scene_hash']]} again (hash {record['scene_hash']}): the protocol's "
                             "scenes must be distinct")
         seen[record["scene_hash"]] = record["episode"]
-        with self.path.open("a") as handle:
+        with self.locked(), self.path.open("a") as handle:
             handle.write(json.dumps(record, sort_keys=True) + "\n")
         self.records.append(record)
         self._done.add((record["condition"], record["task"], record["episode"]))
@@ -136,15 +191,18 @@ def check_policy_view(policy_path: Path, camera_placement: str) -> None:
 
 
 def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str | None, crt_threads: int,
-                 action_timeout_s: float, on_episode: Callable[[str, int], None] = lambda name, n: None) -> dict:
-    """Runs every episode of every condition not yet in the log; returns results.json's content."""
+                 action_timeout_s: float, on_episode: Callable[[str, int], None] = lambda name, n: None,
+                 shard: Shard = Shard()) -> dict:
+    """Runs every episode of the shard's conditions not yet in the log; returns results.json's
+    content (of the whole log: every shard's episodes)."""
     check_pinned_files(protocol)
     if protocol.camera_placement is not None:  # Meta-World's setting; LIBERO's cameras are its scenes'
         check_policy_view(protocol.policy_path, protocol.camera_placement)
-    revision = git_revision()  # of the code that runs: taken once, before anything runs
+    revision = git_revision(out)  # of the code that runs: taken once, before anything runs
     out.mkdir(parents=True, exist_ok=True)
     episode_log = EpisodeLog(out / LOG, protocol)
     conditions = protocol.conditions()
+    mine = shard.take(conditions)
     plan = GraphPlan(
         zenoh_port=zenoh_port, corruption_seed=protocol.corruption_seed, needs_crt=protocol.model is not None,
         model=protocol.model,
@@ -164,7 +222,7 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
             raise EvalError("nobody subscribes robot/cam/raw (corrupt-node?)")
         bridge_config = BridgeConfig(action_timeout_s=action_timeout_s, max_steps=protocol.max_steps)
         for gate in ("always", "detect"):
-            gated = [c for c in conditions if (c.gate if c.restored else "always") == gate]
+            gated = [c for c in mine if (c.gate if c.restored else "always") == gate]
             if not gated or all(episode_log.done(c.name, e.task, e.episode) for c in gated
                                 for e in protocol.episodes()):
                 continue
@@ -174,13 +232,27 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
             for condition in gated:
                 _run_condition(condition, protocol, graph, frames, actions, restorer, sims, bridge_config,
                                episode_log, on_episode)
-                write_outputs(protocol, conditions, episode_log.records, nodes, out, revision)
+                write_whole_outputs(protocol, conditions, episode_log, nodes, out, revision)
     finally:
         for sim in sims.values():
             sim.close()
         graph.stop()
         session.close()
-    return write_outputs(protocol, conditions, episode_log.records, nodes, out, revision)
+    return write_whole_outputs(protocol, conditions, episode_log, nodes, out, revision)
+
+
+def write_whole_outputs(protocol: Protocol, conditions: list[Condition], episode_log: EpisodeLog,
+                        nodes: dict[str, dict], out: Path, revision: str) -> dict:
+    """The outputs of every shard's episodes, written holding the folder's lock. The nodes a shard
+    saw are added to those already recorded (shards run the same pinned files, so a gate's
+    entry is the same whoever wrote it)."""
+    with episode_log.locked():
+        recorded = out / "results.json"
+        if recorded.exists():
+            earlier = json.loads(recorded.read_text())
+            if earlier.get("protocol_sha256") == protocol.sha256:
+                nodes = earlier.get("nodes", {}) | nodes
+        return write_outputs(protocol, conditions, episode_log.read(), nodes, out, revision)
 
 
 def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frames, actions: RecordingActions,
