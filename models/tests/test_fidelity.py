@@ -99,3 +99,57 @@ def test_action_fidelity_selection_needs_a_policy(tmp_path):
     with pytest.raises(TrainError, match="needs --policy"):
         train(["--preset", "tiny", "--data", str(tmp_path), "--out", str(tmp_path / "r"),
                "--select", "action-fidelity"])
+
+
+@pytest.fixture(scope="module")
+def two_camera_probe_and_sets(make_paired_sets, tmp_path_factory):
+    """LIBERO's shape: a policy that reads an agentview and a wrist camera, on sets of both."""
+    from crt_bridge.vla.pixel_mt_policy import random_checkpoint
+
+    policy = tmp_path_factory.mktemp("policy2") / "policy"
+    random_checkpoint(policy, ["synthetic scene"], camera=["agentview", "wrist"], size=32, seed=0)
+    sets = make_paired_sets(NOISE[1:], episodes=2, steps=3, size=32, camera=["agentview", "wrist"], state_dim=4)
+    return PolicyProbe(str(policy)), sets
+
+
+def test_a_two_camera_policy_is_shown_each_steps_two_restored_frames_at_once(two_camera_probe_and_sets):
+    probe, sets = two_camera_probe_and_sets
+    seen: list[list[str]] = []
+    first_action = probe.actor.first_action
+
+    def recording(task, instruction, images, state):
+        seen.append(sorted(images))
+        return first_action(task, instruction, images, state)
+
+    probe.actor.first_action = recording
+    try:
+        results = evaluate([str(s) for s in sets], {"identity": BASELINES["identity"]}, limit=None, split="all",
+                           probe=probe)
+    finally:
+        probe.actor.first_action = first_action
+    # 2 episodes x 3 steps, each step both cameras: PSNR over 12 frames, fidelity over 6 steps.
+    clean = results[CLEAN_ROW]["identity"]
+    assert (clean["n"], clean["steps"], clean["action_fidelity"]) == (12, 6, 0.0)
+    assert seen and all(cameras == ["agentview", "wrist"] for cameras in seen)
+    moved = [results[spec]["identity"]["action_fidelity"] for spec in NOISE[1:]]
+    assert 0 < moved[0] < moved[1], moved
+    assert f"| {CLEAN_ROW} | 6 | **0.000** |" in fidelity_markdown(results, ["identity"])
+
+
+def test_a_two_camera_policy_on_one_camera_frames_is_refused_naming_the_camera(two_camera_probe_and_sets,
+                                                                                make_paired_sets):
+    probe, _ = two_camera_probe_and_sets
+    (one,) = make_paired_sets(["gaussian-noise:0.2"], episodes=1, steps=2, size=32, camera="agentview",
+                              state_dim=4)
+    with pytest.raises(ValueError, match="wants camera 'wrist'"):
+        evaluate([str(one)], {"identity": BASELINES["identity"]}, limit=None, split="all", probe=probe)
+
+
+def test_task_filter_keeps_only_the_named_tasks_and_refuses_an_absent_one(two_camera_probe_and_sets):
+    _, sets = two_camera_probe_and_sets
+    kept = evaluate([str(sets[0])], {"identity": BASELINES["identity"]}, limit=None, split="all",
+                    tasks=["synthetic/scenes"])
+    assert kept["gaussian-noise:0.2"]["identity"]["n"] == 12
+    with pytest.raises(ValueError, match="no frames of task"):
+        evaluate([str(sets[0])], {"identity": BASELINES["identity"]}, limit=None, split="all",
+                 tasks=["libero_10/7"])

@@ -14,6 +14,9 @@ Methods (every one sees the same corrupted frames):
               Not applied where that mask covers over half the frame (Gaussian noise): reported n/a.
 - `NAME=FILE.onnx`  a CRT generator exported by crt-export, run in onnxruntime on whole frames.
 
+With `--policy`, also the action fidelity of each method (:mod:`crt_models.fidelity`); `--task`
+keeps the frames of the tasks the policy knows.
+
 PSNR in dB over the whole frame; SSIM from pytorch-msssim (11x11 Gaussian window, data range 1).
 """
 
@@ -29,7 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .data import load_rgb, read_pairs, read_split
+from .data import Pair, clean_frame_key, load_rgb, read_pairs, read_split
 from .metrics import image_metrics
 
 MASK_THRESHOLD = 8
@@ -93,16 +96,38 @@ class OnnxRestorer:
 CLEAN_ROW = "none (clean frames)"
 
 
+def viewing_units(pairs: list[Pair], probe) -> list[list[Pair]]:
+    """What is scored together: each frame alone, or with a probe, one step's frames of every
+    camera (the policy reads them at once), in camera order. A set of one camera gives one frame
+    per unit either way, in file order."""
+    if probe is None:
+        return [[p] for p in pairs]
+    steps: dict[tuple, list[Pair]] = {}
+    for p in pairs:
+        steps.setdefault((p.root, p.task, p.episode, p.step), []).append(p)
+    return [sorted(frames, key=lambda p: p.camera) for frames in steps.values()]
+
+
+def clean_frames(pairs: list[Pair]) -> list[Pair]:
+    """Each clean frame once, whichever set names it, as a pair whose "corrupted" input is itself;
+    a step's frames all from the first set that has the step (so its cameras stay together)."""
+    first_set: dict[tuple, Path] = {}
+    for p in pairs:
+        first_set.setdefault((p.task, p.episode, p.step), p.root)
+    unique = {clean_frame_key(p): p for p in pairs if p.root == first_set[(p.task, p.episode, p.step)]}
+    return [replace(p, corrupted=p.clean) for _, p in sorted(unique.items())]
+
+
 def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0, split: str = "val",
-             probe=None, clean_row: bool = False) -> dict:
+             probe=None, clean_row: bool = False, tasks: list[str] | None = None) -> dict:
     """{corruption: {method: {"psnr", "ssim", "n", "s_per_frame"[, "action_fidelity"]}}}.
 
     With ``probe`` (a :class:`crt_models.fidelity.PolicyProbe`), every cell also carries the
     action fidelity of that method on that corruption. With ``clean_row`` (implied by ``probe``),
     a row of every method applied to the clean frames themselves: what a restorer costs when there
-    is nothing to restore.
+    is nothing to restore. ``limit`` counts units (:func:`viewing_units`: frames, or with a probe,
+    steps); ``tasks``, when given, keeps only their frames.
     """
-    from .data import clean_frame_key
     from .fidelity import FidelityTally
 
     if split == "all":  # an independent test set, never trained on
@@ -110,55 +135,64 @@ def evaluate(data: list[str], methods: dict, *, limit: int | None, seed: int = 0
     else:  # the sides of crt-train's split of these same sets
         train, val = read_split(data, 0.2, seed)
         pairs = val if split == "val" else train
+    if tasks:
+        unknown = sorted(set(tasks) - {p.task for p in pairs})
+        if unknown:
+            raise ValueError(f"no frames of task(s) {unknown} in these sets")
+        pairs = [p for p in pairs if p.task in tasks]
     by_label: dict[str, list] = {}
     for p in pairs:
         by_label.setdefault(p.corruption, []).append(p)
     if clean_row or probe is not None:
-        # Each clean frame once, whichever set names it; its "corrupted" input is itself.
-        unique = {clean_frame_key(p): p for p in pairs}
-        by_label[CLEAN_ROW] = [replace(p, corrupted=p.clean) for _, p in sorted(unique.items())]
+        by_label[CLEAN_ROW] = clean_frames(pairs)
     tally = FidelityTally()
-    clean_actions: dict[str, np.ndarray] = {}
+    clean_actions: dict[tuple, np.ndarray] = {}
     results: dict = {}
     for label, pairs in sorted(by_label.items()):
-        if limit and len(pairs) > limit:
-            idx = np.linspace(0, len(pairs) - 1, limit).round().astype(int)
-            pairs = [pairs[i] for i in idx]
+        units = viewing_units(pairs, probe)
+        if limit and len(units) > limit:
+            idx = np.linspace(0, len(units) - 1, limit).round().astype(int)
+            units = [units[i] for i in idx]
         acc = {name: {"psnr": [], "ssim": [], "t": 0.0} for name in methods}
-        for p in pairs:
-            clean, corrupted = load_rgb(p.clean), load_rgb(p.corrupted)
-            if probe is not None and clean_frame_key(p) not in clean_actions:
-                clean_actions[clean_frame_key(p)] = probe.action(p, clean)
+        for unit in units:
+            cleans = [load_rgb(p.clean) for p in unit]
+            corrupted = [load_rgb(p.corrupted) for p in unit]
+            step = tuple(clean_frame_key(p) for p in unit)
+            if probe is not None and step not in clean_actions:
+                clean_actions[step] = probe.step_action(unit, cleans)
             for name, fn in methods.items():
                 t0 = time.perf_counter()
-                out = fn(corrupted, clean)
+                outs = [fn(c, clean) for c, clean in zip(corrupted, cleans, strict=True)]
                 acc[name]["t"] += time.perf_counter() - t0
-                if out is None:
+                if any(out is None for out in outs):
                     continue
-                ps, ss = image_metrics(out, clean)
-                acc[name]["psnr"].append(ps)
-                acc[name]["ssim"].append(ss)
+                for out, clean in zip(outs, cleans, strict=True):
+                    ps, ss = image_metrics(out, clean)
+                    acc[name]["psnr"].append(ps)
+                    acc[name]["ssim"].append(ss)
                 if probe is not None:
-                    tally.add(label, name, probe.action(p, out), clean_actions[clean_frame_key(p)])
+                    tally.add(label, name, probe.step_action(unit, outs), clean_actions[step])
+        frames = sum(len(unit) for unit in units)
         results[label] = {}
         for name, a in acc.items():
             cell = ({"psnr": float(np.mean(a["psnr"])), "ssim": float(np.mean(a["ssim"])), "n": len(a["psnr"]),
-                     "s_per_frame": a["t"] / len(pairs)} if a["psnr"] else {"n": 0})
+                     "s_per_frame": a["t"] / frames} if a["psnr"] else {"n": 0})
             if probe is not None and a["psnr"]:
                 cell["action_fidelity"] = tally.fidelity(label, name)
+                cell["steps"] = tally.frames(label, name)
             results[label][name] = cell
     return results
 
 
 def fidelity_markdown(results: dict, methods: list[str]) -> str:
     """The action-fidelity table: mean |Δa| / mean |a| per corruption and method (lower is better)."""
-    rows = ["| corruption | n | " + " | ".join(methods) + " |", "|" + "---|" * (len(methods) + 2)]
+    rows = ["| corruption | steps | " + " | ".join(methods) + " |", "|" + "---|" * (len(methods) + 2)]
     for label, res in results.items():
         values = {m: res[m].get("action_fidelity") for m in methods}
         scored = [v for v in values.values() if v is not None]
         best = min(scored) if scored else None
         cells = ["n/a" if v is None else (f"**{v:.3f}**" if v == best else f"{v:.3f}") for v in values.values()]
-        n = max(r.get("n", 0) for r in res.values())
+        n = max(r.get("steps", 0) for r in res.values())
         rows.append(f"| {label} | {n} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
@@ -192,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--camera-map", action="append", default=[], metavar="FEATURE=CAMERA",
                     help="with --policy: which camera feeds which image feature")
     ap.add_argument("--clean-row", action="store_true", help="also apply every method to the clean frames")
+    ap.add_argument("--task", action="append", default=[],
+                    help="score only this task's frames (repeatable; e.g. the tasks a policy knows)")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
     methods = {b: BASELINES[b] for b in args.baselines.split(",") if b}
@@ -206,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         probe = PolicyProbe(args.policy, camera_map=camera_map or None)
     try:
         results = evaluate(args.data, methods, limit=args.limit, seed=args.seed, split=args.split, probe=probe,
-                           clean_row=args.clean_row)
+                           clean_row=args.clean_row, tasks=args.task or None)
     except (FileNotFoundError, ValueError) as err:
         print(f"crt-eval-restore: {err}", file=sys.stderr)
         return 2

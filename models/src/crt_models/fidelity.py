@@ -9,6 +9,9 @@ frame ``x`` after a reset, through the policy's own pre- and post-processors: th
 as ``crt-vla`` (:class:`crt_bridge.vla.policy.Actor`), so any LeRobot policy works by its path. The
 state and instruction of each frame come from the paired set's copy of its clean set's index
 (``OUT/clean/index.jsonl``, ``episodes.jsonl``), which ``crt-corrupt --pairs`` links in.
+
+A policy that reads several cameras (LIBERO's agentview and wrist) is shown one step's frames of
+every camera at once, each corrupted and restored, as in the loop; its "frame" above is that step.
 """
 
 from __future__ import annotations
@@ -65,8 +68,14 @@ class PolicyProbe:
 
     def action(self, pair: Pair, image: np.ndarray) -> np.ndarray:
         """The policy's action on ``image`` standing in for ``pair``'s frame (its state, its task)."""
-        state, instruction = self.context(pair)
-        return self.actor.first_action(pair.task, instruction, {pair.camera: image}, state)
+        return self.step_action([pair], [image])
+
+    def step_action(self, frames: list[Pair], images: list[np.ndarray]) -> np.ndarray:
+        """The policy's action on ``images`` standing in for one step's ``frames``, one per camera
+        (the step's state and task, from the first)."""
+        state, instruction = self.context(frames[0])
+        by_camera = {pair.camera: image for pair, image in zip(frames, images, strict=True)}
+        return self.actor.first_action(frames[0].task, instruction, by_camera, state)
 
 
 class FidelityTally:

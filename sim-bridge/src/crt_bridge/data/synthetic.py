@@ -35,16 +35,18 @@ def scene(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def record_synthetic(out: Path, *, episodes: int, steps: int, size: int, seed: int = 0,
-                     task: str = "synthetic/scenes", camera: str = "camera", state_dim: int | None = None
-                     ) -> CleanSetWriter:
-    """A clean set of ``episodes`` x ``steps`` procedural frames of one camera; with ``state_dim``,
-    each frame also gets a seeded random state of that size (for running a policy on the set)."""
+                     task: str = "synthetic/scenes", camera: str | list[str] = "camera",
+                     state_dim: int | None = None) -> CleanSetWriter:
+    """A clean set of ``episodes`` x ``steps`` procedural frames of one camera (or of each of a list
+    of cameras, a scene each); with ``state_dim``, each step also gets a seeded random state of
+    that size (for running a policy on the set)."""
+    cameras = [camera] if isinstance(camera, str) else list(camera)
     rng = np.random.default_rng(seed)
-    writer = CleanSetWriter(out, set_meta("synthetic", "crt_bridge.data.synthetic.scene", [task], size, size, [camera],
+    writer = CleanSetWriter(out, set_meta("synthetic", "crt_bridge.data.synthetic.scene", [task], size, size, cameras,
                                           seed, 1))
     try:
         for episode in range(episodes):
-            images = [{camera: scene(size, size, rng)} for _ in range(steps)]
+            images = [{name: scene(size, size, rng) for name in cameras} for _ in range(steps)]
             states = [rng.uniform(-1, 1, state_dim).tolist() for _ in range(steps)] if state_dim else None
             writer.keep(Episode(task, "synthetic scene", episode, images, True, {}, states), seed, every=1)
     finally:
