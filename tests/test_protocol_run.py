@@ -141,13 +141,39 @@ def test_a_shard_is_written_i_of_n():
     from crt_bridge.eval.protocol_run import Shard
     from crt_bridge.eval.table import Condition
 
-    conditions = [Condition(name, False) for name in ("a", "b", "c", "d", "e")]
-    assert [c.corruption for c in Shard.parse("1/2").take(conditions)] == ["a", "c", "e"]
-    assert [c.corruption for c in Shard.parse("2/2").take(conditions)] == ["b", "d"]
+    conditions = [Condition(name, False) for name in "abcdef"]
+    # Dealt 1, 2, 2, 1, 1, 2: each shard gets one of every (unrestored, +crt) neighbour pair.
+    assert [c.corruption for c in Shard.parse("1/2").take(conditions)] == ["a", "d", "e"]
+    assert [c.corruption for c in Shard.parse("2/2").take(conditions)] == ["b", "c", "f"]
+    thirds = [Shard.parse(f"{i}/3").take(conditions) for i in (1, 2, 3)]
+    assert sorted(c.corruption for shard in thirds for c in shard) == list("abcdef")
     assert Shard().take(conditions) == conditions
     for wrong in ("0/2", "3/2", "2", "a/b"):
         with pytest.raises(ValueError, match="--shard"):
             Shard.parse(wrong)
+
+
+def test_an_episode_another_process_logged_is_refused_not_counted_twice(tmp_path):
+    """Two runs on one folder that are not shards of one split (both unsharded, or 1/2 beside 1/3)
+    would run the same episodes: the second to log one is stopped, and a log holding an episode
+    twice is refused, so no table counts it twice."""
+    from types import SimpleNamespace
+
+    from crt_bridge.eval.graph import EvalError
+    from crt_bridge.eval.protocol_run import EpisodeLog
+
+    protocol = SimpleNamespace(sha256="ab" * 32)
+    record = {"protocol_sha256": protocol.sha256, "condition": "clean", "task": "reach-v3", "episode": 0,
+              "scene_hash": "0123456789abcdef"}
+    path = tmp_path / "episodes.jsonl"
+    first, second = EpisodeLog(path, protocol), EpisodeLog(path, protocol)
+    first.append(record)
+    with pytest.raises(EvalError, match="already in the log"):
+        second.append(record)
+    assert len(path.read_text().splitlines()) == 1
+    path.write_text(path.read_text() * 2)
+    with pytest.raises(EvalError, match="logged twice"):
+        EpisodeLog(path, protocol)
 
 
 def test_a_file_that_is_not_the_pinned_one_is_refused(tmp_path, port, rust_bin):

@@ -62,7 +62,10 @@ def git_revision(out: Path | None = None) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class Shard:
-    """Shard ``index`` of ``count`` (from 1): the conditions at index, index + count, ..."""
+    """Shard ``index`` of ``count`` (from 1). The conditions are dealt to the shards like cards,
+    turning at each end of the row (1, 2, 2, 1, 1, 2, ... for two): a protocol's list alternates
+    unrestored and +crt conditions, and a +crt episode costs crt-node's time on top of the
+    simulator's, so a plain deal would give one shard every unrestored row."""
 
     index: int = 1
     count: int = 1
@@ -77,8 +80,12 @@ class Shard:
             raise ValueError(f"--shard {text!r}: I must be between 1 and N")
         return cls(index, count)
 
+    def owns(self, position: int) -> bool:
+        turn, seat = divmod(position, self.count)
+        return (seat if turn % 2 == 0 else self.count - 1 - seat) == self.index - 1
+
     def take(self, conditions: list[Condition]) -> list[Condition]:
-        return conditions[self.index - 1::self.count]
+        return [c for position, c in enumerate(conditions) if self.owns(position)]
 
 
 def scene_hash(info: dict) -> str:
@@ -129,22 +136,31 @@ class EpisodeLog:
                                 f"{record['protocol_sha256'][:16]}, this one {self.protocol.sha256[:16]}): "
                                 "pick a new --out")
             records.append(record)
+        keys = [(r["condition"], r["task"], r["episode"]) for r in records]
+        if len(set(keys)) != len(keys):
+            twice = sorted({k for k in keys if keys.count(k) > 1})
+            raise EvalError(f"{self.path}: episodes logged twice, e.g. {twice[0]}: the table would count them twice")
         return records
 
     def done(self, condition: str, task: str, episode: int) -> bool:
         return (condition, task, episode) in self._done
 
     def append(self, record: dict) -> None:
+        key = (record["condition"], record["task"], record["episode"])
         seen = self._scenes.setdefault((record["condition"], record["task"]), {})
         if record["scene_hash"] in seen:
             raise EvalError(f"{record['task']}: episode {record['episode']} is the scene of episode "
                             f"{seen[record['scene_hash']]} again (hash {record['scene_hash']}): the protocol's "
                             "scenes must be distinct")
         seen[record["scene_hash"]] = record["episode"]
-        with self.locked(), self.path.open("a") as handle:
-            handle.write(json.dumps(record, sort_keys=True) + "\n")
+        with self.locked():
+            if key in {(r["condition"], r["task"], r["episode"]) for r in self.read()}:
+                raise EvalError(f"{self.path}: {key[0]} {key[1]} episode {key[2]} is already in the log: another "
+                                "process runs this condition into the same folder (shards must be I/N of one N)")
+            with self.path.open("a") as handle:
+                handle.write(json.dumps(record, sort_keys=True) + "\n")
         self.records.append(record)
-        self._done.add((record["condition"], record["task"], record["episode"]))
+        self._done.add(key)
 
 
 def check_pinned_files(protocol: Protocol) -> None:
