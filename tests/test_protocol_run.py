@@ -135,6 +135,9 @@ def test_two_shards_side_by_side_give_the_whole_run(tmp_path, port, another_port
     assert results["episodes"] == 12 and all(row["n"] == 2 for row in results["summary"])
     assert set(results["nodes"]) == {"always", "detect"}
     assert (shared / "table.md").read_text() == markdown(results)
+    # Each shard's nodes wrote their own logs.
+    for i in (1, 2):
+        assert (shared / "logs" / f"shard-{i}-of-2" / "crt-node.log").is_file()
 
 
 def test_a_shard_is_written_i_of_n():

@@ -87,6 +87,11 @@ class Shard:
     def take(self, conditions: list[Condition]) -> list[Condition]:
         return [c for position, c in enumerate(conditions) if self.owns(position)]
 
+    @property
+    def logs(self) -> str:
+        """Where in OUT/logs this shard's nodes write theirs (each shard runs its own nodes)."""
+        return "" if self.count == 1 else f"shard-{self.index}-of-{self.count}"
+
 
 def scene_hash(info: dict) -> str:
     """What makes two episodes the same scene: the simulator's placement (Meta-World's rand vec)."""
@@ -223,7 +228,7 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
         zenoh_port=zenoh_port, corruption_seed=protocol.corruption_seed, needs_crt=protocol.model is not None,
         model=protocol.model,
         gate="always", detector=protocol.detector, threshold=protocol.threshold, crt_threads=crt_threads,
-        policy_path=protocol.policy_path, bin_dir=bin_dir, logs=out / "logs",
+        policy_path=protocol.policy_path, bin_dir=bin_dir, logs=out / "logs" / shard.logs,
     )
     session = open_session(port=zenoh_port)
     graph = Graph(session, plan)
