@@ -12,7 +12,7 @@ import torch
 
 from crt_bridge.bus.frames import build_frame
 from crt_bridge.vla import train
-from crt_bridge.vla.pixel_mt_policy import CrtPixelMtPolicy, chunk_errors, default_config
+from crt_bridge.vla.pixel_mt_policy import CrtPixelMtPolicy, TemporalEnsemble, chunk_errors, default_config
 from crt_bridge.vla.policy import Actor, load_policy
 
 SIZE = 32
@@ -65,7 +65,38 @@ def test_select_action_plays_n_steps_of_a_chunk_then_looks_again():
     torch.testing.assert_close(policy.select_action(first), chunk[:, 0])
 
 
+def test_the_temporal_ensemble_plays_each_steps_weighted_mean_of_every_chunks_prediction():
+    """Step t's action is the mean of the chunks issued at t-K+1..t, each at its offset, weighted
+    exp(-coeff * rank) with the oldest ranked 0 (written out here the long way)."""
+    k, coeff = 3, 0.5
+    chunks = [torch.randn(2, k, 4, generator=torch.Generator().manual_seed(t)) for t in range(6)]
+    ensemble = TemporalEnsemble(coeff)
+    for t, chunk in enumerate(chunks):
+        issued = list(range(max(0, t - k + 1), t + 1))  # oldest first
+        weights = [np.exp(-coeff * rank) for rank in range(len(issued))]
+        expected = sum(w * chunks[i][:, t - i] for w, i in zip(weights, issued, strict=True)) / sum(weights)
+        torch.testing.assert_close(ensemble.play(chunk), expected)
+    ensemble.reset()  # a new episode: nothing of the old chunks is left
+    torch.testing.assert_close(ensemble.play(chunks[0]), chunks[0][:, 0])
+
+
+def test_a_policy_with_a_temporal_ensemble_looks_every_step_and_forgets_on_reset():
+    torch.manual_seed(0)
+    policy = CrtPixelMtPolicy(default_config("corner2", SIZE, ["reach"], chunk_size=4, n_action_steps=1,
+                                             temporal_ensemble_coeff=0.01))
+    frames = [observation(i) for i in range(3)]
+    chunks = [policy.predict_action_chunk(frame) for frame in frames]
+    played = [policy.select_action(frame) for frame in frames]
+    torch.testing.assert_close(played[0], chunks[0][:, 0])
+    w = np.exp(-0.01)
+    torch.testing.assert_close(played[1], (chunks[0][:, 1] + w * chunks[1][:, 0]) / (1 + w))
+    policy.reset()
+    torch.testing.assert_close(policy.select_action(frames[2]), chunks[2][:, 0])
+
+
 def test_bad_chunk_settings_are_refused():
+    with pytest.raises(ValueError, match="temporal ensemble"):
+        default_config("corner2", SIZE, ["reach"], chunk_size=4, n_action_steps=2, temporal_ensemble_coeff=0.01)
     with pytest.raises(ValueError, match="n_action_steps"):
         default_config("corner2", SIZE, ["reach"], chunk_size=2, n_action_steps=3)
     with pytest.raises(ValueError, match="n_action_steps"):

@@ -24,6 +24,12 @@ same proprioception, the same random-shift augmentation, the same spatial soft-a
   the first ``n_action_steps`` of a chunk before it looks again. A long episode then has fewer
   decisions to compound errors over. The default, 1 and 1, is one action per frame, the network
   every checkpoint before chunking holds (their ``config.json`` has neither key).
+- **Temporal ensembling, optionally** (``temporal_ensemble_coeff``; ACT's inference scheme): a
+  chunk is predicted at every step, and the action played is the weighted mean of every chunk's
+  prediction for this step, the oldest weighted most (``exp(-coeff * i)`` for the i-th oldest):
+  the policy still looks at every frame, and consecutive actions agree. It needs
+  ``n_action_steps = 1``; it is an inference setting, so a trained chunked checkpoint can be run
+  with it by its config alone.
 """
 
 from __future__ import annotations
@@ -53,11 +59,50 @@ class UnknownInstruction(ValueError):
     """An instruction the policy was not trained on."""
 
 
-def check_chunking(chunk_size: int, n_action_steps: int) -> None:
-    """A chunk plays at least one of its actions and at most all of them."""
+def check_chunking(chunk_size: int, n_action_steps: int, temporal_ensemble_coeff: float | None = None) -> None:
+    """A chunk plays at least one of its actions and at most all of them; an ensemble of chunks
+    plays one step of each."""
     if not 1 <= n_action_steps <= chunk_size:
         raise ValueError(f"crt_pixel_mt needs 1 <= n_action_steps <= chunk_size; got n_action_steps "
                          f"{n_action_steps}, chunk_size {chunk_size}")
+    if temporal_ensemble_coeff is not None and n_action_steps != 1:
+        raise ValueError(f"crt_pixel_mt's temporal ensemble predicts a chunk every step: it needs n_action_steps 1, "
+                         f"got {n_action_steps}")
+
+
+class TemporalEnsemble:
+    """The running weighted mean of every chunk's prediction for each coming step.
+
+    For the step ``j`` ahead it holds the weighted sum of the predictions made for it so far and
+    their weights; a new chunk adds its ``j``-th action to step ``j`` with the weight of its rank
+    there (``exp(-coeff * n)``, ``n`` the predictions that step already has), and the current
+    step's mean is played and dropped."""
+
+    def __init__(self, coeff: float):
+        self.coeff = coeff
+        self.reset()
+
+    def reset(self) -> None:
+        self._sums: Tensor | None = None  # [B, K, A]
+        self._weights: Tensor | None = None  # [K]
+        self._counts: Tensor | None = None  # [K]
+
+    def play(self, chunk: Tensor) -> Tensor:
+        """``chunk`` ``[B, K, A]`` predicted now; returns the action ``[B, A]`` for this step."""
+        if self._sums is None or self._sums.shape != chunk.shape:
+            self._sums = torch.zeros_like(chunk)
+            self._weights = chunk.new_zeros(chunk.shape[1])
+            self._counts = chunk.new_zeros(chunk.shape[1])
+        weight = torch.exp(-self.coeff * self._counts)
+        self._sums += weight[None, :, None] * chunk
+        self._weights += weight
+        self._counts += 1
+        action = self._sums[:, 0] / self._weights[0]
+        # Step forward: the step after this one is now the current one; the chunk's horizon end is new.
+        self._sums = torch.cat([self._sums[:, 1:], torch.zeros_like(self._sums[:, :1])], dim=1)
+        self._weights = torch.cat([self._weights[1:], self._weights.new_zeros(1)])
+        self._counts = torch.cat([self._counts[1:], self._counts.new_zeros(1)])
+        return action
 
 
 @PreTrainedConfig.register_subclass("crt_pixel_mt")
@@ -72,6 +117,8 @@ class CrtPixelMtConfig(CrtPixelConfig):
     # Actions predicted from one frame, and how many of them are played before the next prediction.
     chunk_size: int = 1
     n_action_steps: int = 1
+    # With a chunk, predict it every step and play the weighted mean of the chunks' predictions.
+    temporal_ensemble_coeff: float | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -80,7 +127,7 @@ class CrtPixelMtConfig(CrtPixelConfig):
             raise ValueError("crt_pixel_mt needs the instructions it is trained on (config.instructions)")
         if len(set(self.instructions)) != len(self.instructions):
             raise ValueError(f"config.instructions has duplicates: {list(self.instructions)}")
-        check_chunking(self.chunk_size, self.n_action_steps)
+        check_chunking(self.chunk_size, self.n_action_steps, self.temporal_ensemble_coeff)
 
     @property
     def action_delta_indices(self) -> list[int]:
@@ -170,6 +217,8 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
         self.net = PixelMtNet(config, config.robot_state_feature.shape[0], config.action_feature.shape[0],
                               cameras=len(self.image_keys))
         self._queue: deque[Tensor] = deque(maxlen=config.n_action_steps)
+        self._ensemble = (TemporalEnsemble(config.temporal_ensemble_coeff)
+                          if config.temporal_ensemble_coeff is not None else None)
 
     def task_indices(self, tasks: list[str] | str | None, batch_size: int) -> Tensor:
         """The embedding rows of a batch's instructions; :class:`UnknownInstruction` for one the
@@ -190,6 +239,8 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Drops the actions left of the last chunk (a new episode looks afresh)."""
         self._queue.clear()
+        if self._ensemble is not None:
+            self._ensemble.reset()
 
     def _predict(self, batch: dict[str, Any], images: list[Tensor] | None = None) -> Tensor:
         images = [batch[key] for key in self.image_keys] if images is None else images
@@ -202,8 +253,10 @@ class CrtPixelMtPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
         """The next action: a new chunk's first, or the one after the last played, up to
-        ``n_action_steps`` of each chunk."""
+        ``n_action_steps`` of each chunk; with a temporal ensemble, the chunks' mean for this step."""
         self.eval()
+        if self._ensemble is not None:
+            return self._ensemble.play(self._predict(batch))
         if not self._queue:
             chunk = self._predict(batch)[:, : self.config.n_action_steps]
             self._queue.extend(chunk.transpose(0, 1))  # [B, A] per step
