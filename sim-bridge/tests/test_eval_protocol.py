@@ -317,6 +317,11 @@ def test_the_paper_table_sits_beside_ours_with_the_papers_own_ratios():
     # Ours, from the JSON: the dev run's lines 0.5 went 2/30 -> 18/30, significantly.
     assert "(2/30;" in rows["horizontal-lines:0.5"] and "(18/30;" in rows["horizontal-lines:0.5"]
     assert " *" in rows["horizontal-lines:0.5"] and " *" not in rows["gaussian-noise:0.2"]
+    # LIBERO's two rows side by side: pi0.5 lines 0.5 2 -> 87 of clean 90; SmolVLA 0 -> 3 of 43.
+    both = beside(results, "pi0.5 LIBERO-10", "SmolVLA LIBERO-10")
+    assert "pi0.5 LIBERO-10: +CRT | SmolVLA LIBERO-10: unrestored" in both.splitlines()[0]
+    line = next(row for row in both.splitlines() if row.startswith("| horizontal-lines:0.5 "))
+    assert line.endswith("| 2.0 % (×0.02) | 87.0 % (×0.97) | 0.0 % (×0.00) | 3.0 % (×0.07) |")
 
 
 LIBERO_TEMPLATE = """

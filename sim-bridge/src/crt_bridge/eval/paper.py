@@ -1,6 +1,7 @@
 """A protocol run's table beside the paper's Table I.
 
     python -m crt_bridge.eval.paper results/metaworld-pixel-test --row "SmolVLA Meta-World"
+    python -m crt_bridge.eval.paper results/libero3-chunk10-test --row "pi0.5 LIBERO-10" --row "SmolVLA LIBERO-10"
 
 The paper (the spec this project builds) reports average success per condition, without and with
 the CRT, for pi0.5 and SmolVLA on LIBERO-10 and SmolVLA on Meta-World MT50. Its numbers are copied
@@ -30,13 +31,13 @@ TABLE_I = {
 }
 
 
-def beside(results: dict, row: str) -> str:
-    """Markdown: per condition, ours (SR % and SR/SR(clean), without / with CRT, the McNemar p) and the paper's."""
-    paper = TABLE_I[row]
+def beside(results: dict, *rows: str) -> str:
+    """Markdown: per condition, ours (SR % and SR/SR(clean), without / with CRT, the McNemar p) and
+    each named paper row's (LIBERO has two: pi0.5 and SmolVLA)."""
     ours = {cell["name"]: cell for cell in results["summary"]}
-    clean_paper = paper["clean"][0]
-    lines = [f"| condition | ours: unrestored | ours: +CRT | ours: +CRT, detect gate | McNemar p (+CRT) | "
-             f"{row}: unrestored | {row}: +CRT |", "|---|---|---|---|---:|---|---|"]
+    head = ("| condition | ours: unrestored | ours: +CRT | ours: +CRT, detect gate | McNemar p (+CRT) | "
+            + " | ".join(f"{row}: unrestored | {row}: +CRT" for row in rows) + " |")
+    lines = [head, "|---|---|---|---|---:|" + "---|---|" * len(rows)]
 
     def cell(name: str) -> str:
         if name not in ours or ours[name]["n"] == 0:
@@ -44,13 +45,17 @@ def beside(results: dict, row: str) -> str:
         c = ours[name]
         return f"{100 * c['success_rate']:.1f} % ({c['k']}/{c['n']}; ×{c['ratio_to_clean']:.2f})"
 
+    def theirs(row: str, condition: str) -> str:
+        clean = TABLE_I[row]["clean"][0]
+        return " | ".join(f"{rate:.1f} % (×{rate / clean:.2f})" for rate in TABLE_I[row][condition])
+
     for condition in CONDITIONS:
         restored = f"{condition}+crt"
         test = ours.get(restored, {}).get("vs")
         p = "--" if test is None else f"{test['mcnemar_p']:.2g}" + (" *" if test["significant"] else "")
-        theirs = " | ".join(f"{rate:.1f} % (×{rate / clean_paper:.2f})" for rate in paper[condition])
+        papers = " | ".join(theirs(row, condition) for row in rows)
         lines.append(f"| {condition} | {cell(condition)} | {cell(restored)} | {cell(restored + '@detect')} | {p} | "
-                     f"{theirs} |")
+                     f"{papers} |")
     lines += ["", "×: SR/SR(clean), each side against its own clean unrestored row. *: exact McNemar p < 0.05, "
               "paired by scene, against the same corruption unrestored."]
     return "\n".join(lines) + "\n"
@@ -59,9 +64,10 @@ def beside(results: dict, row: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m crt_bridge.eval.paper", description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="a protocol run's output folder (its results.json)")
-    p.add_argument("--row", choices=sorted(TABLE_I), default="SmolVLA Meta-World")
+    p.add_argument("--row", choices=sorted(TABLE_I), action="append",
+                   help="a Table I row to set beside ours (repeatable; default: SmolVLA Meta-World)")
     args = p.parse_args(argv)
-    print(beside(json.loads((args.run / "results.json").read_text()), args.row), end="")
+    print(beside(json.loads((args.run / "results.json").read_text()), *(args.row or ["SmolVLA Meta-World"])), end="")
     return 0
 
 
