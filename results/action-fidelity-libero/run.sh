@@ -13,5 +13,5 @@ for spec in centered-square gaussian-noise_0.2 horizontal-lines_0.5 horizontal-l
 done
 .venv/bin/crt-eval-restore "${data[@]}" --split all --baselines identity,median,nlm,telea \
   --task libero_10/1 --task libero_10/5 --task libero_10/7 \
-  --model crt=models/libero.onnx --policy sim-bridge/checkpoints/libero10-3task-chunk10 \
+  --model crt=models/libero.onnx --model vit=models/libero-demo-vit.onnx --policy sim-bridge/checkpoints/libero10-3task-chunk10 \
   --json results/action-fidelity-libero/fidelity.json | grep -v "Loading weights" > results/action-fidelity-libero/tables.md
