@@ -8,8 +8,8 @@ nothing is lost. A log belongs to one protocol file (its sha256): resuming under
 (:mod:`crt_bridge.eval.report`).
 
 A run may be split into shards (``--shard I/N``), each its own process on its own bus port,
-taking every Nth condition: the bus is lockstep, so one run keeps about one core busy and a
-second shard uses the other. Shards share the folder: every read and write of the log and the
+taking its share of the conditions (:class:`Shard`): the bus is lockstep, so one run keeps about
+one core busy and a second shard uses the other. Shards share the folder: every read and write of the log and the
 outputs holds a lock on it, and the outputs are always written from the whole log.
 
 Before anything runs, the files the protocol names must have the sha256 it pins, and every node
