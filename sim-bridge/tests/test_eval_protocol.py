@@ -449,3 +449,32 @@ def test_two_protocol_runs_compare_by_scene_and_refuse_other_scenes(tmp_path):
     other = run("c", {"lines": [False] * 10}, "abcdefghiz")
     with pytest.raises(SystemExit, match="ran other scenes"):
         compare(a, other)
+
+
+def test_the_bars_say_which_are_met_and_by_how_many_episodes_a_miss_falls_short():
+    from crt_bridge.eval.bars import markdown as bars_markdown
+    from crt_bridge.eval.bars import verdicts
+
+    # The shipped Meta-World test run: five of six met; noise 97/150 where 0.9 x 110/150 needs 99.
+    results = json.loads((REPO / "results" / "metaworld-mt10near-crt-test" / "results.json").read_text())
+    judged = {v.cell: v for v in verdicts(results)}
+    assert [v.cell for v in judged.values() if not v.met] == ["gaussian-noise:0.2+crt"]
+    noise = judged["gaussian-noise:0.2+crt"]
+    assert (noise.k, noise.needed, noise.test_required) == (97, 99, False)
+    # 99/150 over 110/150 is 0.9 up to rounding: met, not missed by a float.
+    assert judged["horizontal-lines:0.5+crt"].needed == 99
+    assert judged["water-drops+crt"].test_required  # 98/150 is x0.89 of clean
+    table = bars_markdown(results)
+    assert "| gaussian-noise:0.2+crt | 100/150 (×0.91) | 97/150 | **0.88** | ≥ 0.9 | 99 |" in table
+    assert "**no**, by 2 episodes |" in table and table.endswith("5 of 6 bars met.\n")
+
+    # A restored cell at its ratio bar whose gain is chance does not count.
+    records = []
+    for episode in range(20):
+        records.append({"condition": "clean", "task": "t", "episode": episode, "success": episode < 10})
+        records.append({"condition": "water-drops", "task": "t", "episode": episode, "success": episode < 8})
+        records.append({"condition": "water-drops+crt", "task": "t", "episode": episode, "success": episode < 9})
+    drops = verdicts({"summary": summarize(["clean", "water-drops", "water-drops+crt"], records)})
+    assert len(drops) == 1 and drops[0].ratio_met and drops[0].test_required and not drops[0].met
+    with pytest.raises(ValueError, match="clean"):
+        verdicts({"summary": summarize(["water-drops"], records[1::3])})
