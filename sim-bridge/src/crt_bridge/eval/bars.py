@@ -27,9 +27,9 @@ from pathlib import Path
 RATIO_BARS = {"centered-square": 0.6, "gaussian-noise:0.2": 0.9, "horizontal-lines:0.5": 0.9,
               "horizontal-lines:0.2": 0.9, "water-drops": 0.9}
 GATED_CLEAN_BAR = 0.98
-# Below this share of clean, unrestored, the CRT's gain must also be significant.
+# Below this share of clean, unrestored, the CRT's gain must also be significant (the summary's
+# own verdict: report.py's exact McNemar at its alpha).
 TEST_NEEDED_BELOW = 0.9
-ALPHA = 0.05
 # k/n ratios such as 99/150 over 110/150 land a rounding error under 0.9: compare with this slack.
 SLACK = 1e-9
 
@@ -57,7 +57,7 @@ class Verdict:
 
     @property
     def test_met(self) -> bool:
-        return not self.test_required or (self.test is not None and self.test["mcnemar_p"] < ALPHA)
+        return not self.test_required or (self.test is not None and self.test["significant"])
 
     @property
     def met(self) -> bool:
