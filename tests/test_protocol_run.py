@@ -1,6 +1,6 @@
 """``crt-eval --protocol`` end to end on a loopback bus: a small dev protocol, run whole, run
-interrupted then resumed, and run as two shards side by side, gives the same episodes; a file that
-is not the pinned one is refused."""
+interrupted then resumed, run as two shards side by side, and run by one shard alone (which helps
+with the other's share) gives the same episodes; a file that is not the pinned one is refused."""
 
 from __future__ import annotations
 
@@ -156,10 +156,66 @@ def test_a_shard_is_written_i_of_n():
             Shard.parse(wrong)
 
 
-def test_an_episode_another_process_logged_is_refused_not_counted_twice(tmp_path):
-    """Two runs on one folder that are not shards of one split (both unsharded, or 1/2 beside 1/3)
-    would run the same episodes: the second to log one is stopped, and a log holding an episode
-    twice is refused, so no table counts it twice."""
+def test_a_lone_shard_helps_with_the_others_share_and_runs_the_whole_protocol(tmp_path, port, rust_bin):
+    """A shard whose share is done takes the other shards' unfinished episodes, so shard 2 of 2
+    run alone leaves nothing undone, and its episodes are those of an unsharded run."""
+    protocol = protocol_file(tmp_path)
+    bin_dir = str(Path(rust_bin("crt-node")).parent)
+    whole = crt_eval(protocol, tmp_path / "whole", port, bin_dir)
+    assert whole.returncode == 0, whole.stderr[-3000:]
+    alone = subprocess.run(crt_eval_command(protocol, tmp_path / "alone", port, bin_dir, "--shard", "2/2"),
+                           capture_output=True, text=True, timeout=600)
+    assert alone.returncode == 0, alone.stderr[-3000:]
+    assert episodes(tmp_path / "alone") == episodes(tmp_path / "whole")
+    assert "helping with clean+crt" in alone.stderr  # shard 1's first condition, taken last
+    assert not (tmp_path / "alone" / ".running-episodes.json").exists()
+
+
+def planned(*numbers: int) -> list:
+    from crt_bridge.eval.protocol import PlannedEpisode, Scene
+
+    return [PlannedEpisode("reach-v3", n, Scene(500, n)) for n in numbers]
+
+
+def test_processes_on_one_folder_claim_distinct_episodes(tmp_path):
+    """Each process claims the episode it runs: the next process to ask gets another, from the
+    start or (a helper) from the end; a claim ends with its episode logged or released, or with
+    its process (a killed run's claims do not block a resume)."""
+    from types import SimpleNamespace
+
+    from crt_bridge.eval.protocol_run import CLAIMS, EpisodeLog
+
+    protocol = SimpleNamespace(sha256="ab" * 32)
+    path = tmp_path / "episodes.jsonl"
+    owner, helper = EpisodeLog(path, protocol), EpisodeLog(path, protocol)
+    episodes = planned(0, 1, 2, 3)
+    assert owner.claim_next("clean", episodes).episode == 0
+    assert helper.claim_next("clean", episodes, from_end=True).episode == 3
+    assert helper.claim_next("clean", episodes).episode == 1  # 0 is the owner's
+    assert owner.claim_next("noise", episodes).episode == 0  # another condition's episode 0 is free
+
+    owner.append({"protocol_sha256": protocol.sha256, "condition": "clean", "task": "reach-v3", "episode": 0,
+                  "scene_hash": "00"})
+    owner.release("clean", "reach-v3", 0)
+    helper.release("clean", "reach-v3", 1)  # stopped before it finished: free again
+    assert owner.claim_next("clean", episodes).episode == 1
+    assert owner.claim_next("clean", episodes).episode == 2
+    assert helper.claim_next("clean", episodes) is None  # 0 logged, 1 and 2 the owner's, 3 its own
+
+    # Claims left by a process that was killed: ignored once it is gone.
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    entries = json.loads((tmp_path / CLAIMS).read_text())
+    (tmp_path / CLAIMS).write_text(json.dumps([e | {"pid": int(gone.stdout)} for e in entries]))
+    resumed = EpisodeLog(path, protocol)
+    assert resumed.claim_next("clean", episodes).episode == 1
+    resumed.release("clean", "reach-v3", 1)
+    assert not (tmp_path / CLAIMS).exists()  # no live claim left, no file left
+
+
+def test_an_episode_logged_twice_is_refused_not_counted_twice(tmp_path):
+    """An episode logged by a process that did not claim it (an older crt-eval on the same folder)
+    is refused at the second append, and a log holding an episode twice is refused, so no table
+    counts it twice; so is a scene a (condition, task) already had, whoever logged it."""
     from types import SimpleNamespace
 
     from crt_bridge.eval.graph import EvalError
@@ -173,6 +229,8 @@ def test_an_episode_another_process_logged_is_refused_not_counted_twice(tmp_path
     first.append(record)
     with pytest.raises(EvalError, match="already in the log"):
         second.append(record)
+    with pytest.raises(EvalError, match="the scene of episode 0 again"):
+        second.append(record | {"episode": 1})
     assert len(path.read_text().splitlines()) == 1
     path.write_text(path.read_text() * 2)
     with pytest.raises(EvalError, match="logged twice"):

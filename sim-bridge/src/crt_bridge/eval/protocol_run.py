@@ -10,7 +10,10 @@ nothing is lost. A log belongs to one protocol file (its sha256): resuming under
 A run may be split into shards (``--shard I/N``), each its own process on its own bus port,
 taking its share of the conditions (:class:`Shard`): the bus is lockstep, so one run keeps about
 one core busy and a second shard uses the other. Shards share the folder: every read and write of the log and the
-outputs holds a lock on it, and the outputs are always written from the whole log.
+outputs holds a lock on it, and the outputs are always written from the whole log. A shard that has
+finished its share helps with the others' unfinished conditions, from their last episode back, so
+the run ends when the work does, not when the slowest share does. No two processes run one episode:
+each episode is claimed in the folder before it runs (:class:`EpisodeLog`).
 
 Before anything runs, the files the protocol names must have the sha256 it pins, and every node
 found running must report (``NodeHealth``) the same model, detector, threshold, gate and policy;
@@ -26,6 +29,7 @@ import hashlib
 import json
 import logging
 import os
+import socket
 import subprocess
 import time
 from collections.abc import Callable, Iterator
@@ -45,6 +49,7 @@ from crt_bridge.sim.bridge import Bridge, BridgeConfig
 
 log = logging.getLogger("crt-eval")
 LOG = "episodes.jsonl"
+CLAIMS = ".running-episodes.json"  # beside the log while episodes run; gone when none does
 
 
 def git_revision(out: Path | None = None) -> str:
@@ -88,6 +93,10 @@ class Shard:
         return [c for position, c in enumerate(conditions) if self.owns(position)]
 
     @property
+    def name(self) -> str:
+        return f"shard {self.index}/{self.count}"
+
+    @property
     def logs(self) -> str:
         """Where in OUT/logs this shard's nodes write theirs (each shard runs its own nodes)."""
         return "" if self.count == 1 else f"shard-{self.index}-of-{self.count}"
@@ -101,21 +110,38 @@ def scene_hash(info: dict) -> str:
     return hashlib.sha256(json.dumps([round(v, 9) for v in placement]).encode()).hexdigest()[:16]
 
 
+class DuplicateEpisode(EvalError):
+    """An episode is already in the log: a process that did not claim it ran it."""
+
+
+def _alive(claim: dict) -> bool:
+    """Whether the process that made ``claim`` still runs (one on another host is taken to)."""
+    if claim["host"] != socket.gethostname():
+        return True
+    try:
+        os.kill(claim["pid"], 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class EpisodeLog:
     """OUT/episodes.jsonl: read on start, appended to (and flushed) after every episode.
 
-    ``records`` are the episodes this process knows: the log as it was on start, plus its own.
-    Shards of the run append to the same file; :meth:`read` gives everyone's."""
+    Every process on the folder (the shards of a run) appends to the same file, and claims an
+    episode in OUT/.running-episodes.json before it runs it (:meth:`claim_next`), both holding the
+    folder's lock: so the shards can share out even one condition's episodes, and none is run twice.
+    A claim is dropped when its episode is logged or its process ends; one left by a process that
+    was killed is ignored once that process is gone. ``records`` is the log as last read."""
 
     def __init__(self, path: Path, protocol: Protocol):
         self.path = path
+        self.claims = path.parent / CLAIMS
         self.protocol = protocol
         with self.locked():
-            self.records = self.read()
-        self._done = {(r["condition"], r["task"], r["episode"]) for r in self.records}
-        self._scenes: dict[tuple[str, str], dict[str, int]] = {}
-        for record in self.records:
-            self._scenes.setdefault((record["condition"], record["task"]), {})[record["scene_hash"]] = record["episode"]
+            self._reload()
 
     @contextlib.contextmanager
     def locked(self) -> Iterator[None]:
@@ -128,7 +154,7 @@ class EpisodeLog:
             os.close(folder)  # closing the descriptor releases the lock
 
     def read(self) -> list[dict]:
-        """Every episode in the file now, this shard's and the others' (call it holding :meth:`locked`)."""
+        """Every episode in the file now, this process's and the others' (call it holding :meth:`locked`)."""
         records = []
         if not self.path.exists():
             return records
@@ -141,31 +167,80 @@ class EpisodeLog:
                                 f"{record['protocol_sha256'][:16]}, this one {self.protocol.sha256[:16]}): "
                                 "pick a new --out")
             records.append(record)
-        keys = [(r["condition"], r["task"], r["episode"]) for r in records]
+        keys = [_key(r) for r in records]
         if len(set(keys)) != len(keys):
             twice = sorted({k for k in keys if keys.count(k) > 1})
             raise EvalError(f"{self.path}: episodes logged twice, e.g. {twice[0]}: the table would count them twice")
         return records
 
+    def _reload(self) -> None:
+        self.records = self.read()
+        self._done = {_key(r) for r in self.records}
+
     def done(self, condition: str, task: str, episode: int) -> bool:
+        """Logged when the log was last read."""
         return (condition, task, episode) in self._done
 
-    def append(self, record: dict) -> None:
-        key = (record["condition"], record["task"], record["episode"])
-        seen = self._scenes.setdefault((record["condition"], record["task"]), {})
-        if record["scene_hash"] in seen:
-            raise EvalError(f"{record['task']}: episode {record['episode']} is the scene of episode "
-                            f"{seen[record['scene_hash']]} again (hash {record['scene_hash']}): the protocol's "
-                            "scenes must be distinct")
-        seen[record["scene_hash"]] = record["episode"]
+    def claim_next(self, condition: str, planned: list[PlannedEpisode], *, from_end: bool = False
+                   ) -> PlannedEpisode | None:
+        """The first (or last) of ``planned`` that is neither logged nor claimed by a live process,
+        claimed for this one; None when there is none."""
         with self.locked():
-            if key in {(r["condition"], r["task"], r["episode"]) for r in self.read()}:
-                raise EvalError(f"{self.path}: {key[0]} {key[1]} episode {key[2]} is already in the log: another "
-                                "process runs this condition into the same folder (shards must be I/N of one N)")
+            self._reload()
+            running = self._running()
+            free = [e for e in planned if (condition, e.task, e.episode) not in self._done | running.keys()]
+            if not free:
+                return None
+            pick = free[-1] if from_end else free[0]
+            running[(condition, pick.task, pick.episode)] = {"pid": os.getpid(), "host": socket.gethostname()}
+            self._write_running(running)
+            return pick
+
+    def release(self, condition: str, task: str, episode: int) -> None:
+        """Drops this process's claim on an episode (it was logged, or it will not be)."""
+        with self.locked():
+            running = self._running()
+            if running.get((condition, task, episode), {}).get("pid") == os.getpid():
+                del running[(condition, task, episode)]
+                self._write_running(running)
+
+    def _running(self) -> dict[tuple[str, str, int], dict]:
+        """The live claims (call it holding :meth:`locked`)."""
+        if not self.claims.exists():
+            return {}
+        entries = json.loads(self.claims.read_text())
+        return {(e["condition"], e["task"], e["episode"]): {"pid": e["pid"], "host": e["host"]}
+                for e in entries if _alive(e)}
+
+    def _write_running(self, running: dict[tuple[str, str, int], dict]) -> None:
+        if not running:
+            self.claims.unlink(missing_ok=True)
+            return
+        entries = [{"condition": c, "task": t, "episode": e} | who for (c, t, e), who in sorted(running.items())]
+        self.claims.write_text(json.dumps(entries, indent=1) + "\n")
+
+    def append(self, record: dict) -> None:
+        """Logs one finished episode; refuses one already logged, and a scene its (condition, task)
+        has had, against the whole log as it is now."""
+        key = _key(record)
+        with self.locked():
+            self._reload()
+            if key in self._done:
+                raise DuplicateEpisode(f"{self.path}: {key[0]} {key[1]} episode {key[2]} is already in the log: "
+                                       "another process ran it without claiming it")
+            for other in self.records:
+                if (other["condition"], other["task"], other["scene_hash"]) == (key[0], key[1], record["scene_hash"]):
+                    raise EvalError(f"{record['task']}: episode {record['episode']} is the scene of episode "
+                                    f"{other['episode']} again (hash {record['scene_hash']}): the protocol's "
+                                    "scenes must be distinct")
             with self.path.open("a") as handle:
                 handle.write(json.dumps(record, sort_keys=True) + "\n")
-        self.records.append(record)
-        self._done.add(key)
+            self.records.append(record)
+            self._done.add(key)
+
+
+def _key(record: dict) -> tuple[str, str, int]:
+    return record["condition"], record["task"], record["episode"]
 
 
 def check_pinned_files(protocol: Protocol) -> None:
@@ -230,6 +305,10 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
         gate="always", detector=protocol.detector, threshold=protocol.threshold, crt_threads=crt_threads,
         policy_path=protocol.policy_path, bin_dir=bin_dir, logs=out / "logs" / shard.logs,
     )
+    # This shard's share in the order it runs it, then the others' conditions in the reverse of
+    # theirs, each from its last episode back: the help goes where their shards arrive last.
+    others = [c for c in conditions if c not in mine]
+    work = [(c, False) for c in gate_order(mine)] + [(c, True) for c in reversed(gate_order(others))]
     session = open_session(port=zenoh_port)
     graph = Graph(session, plan)
     sims: dict = {}
@@ -242,18 +321,20 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
         if not frames.wait_for_subscriber(30):
             raise EvalError("nobody subscribes robot/cam/raw (corrupt-node?)")
         bridge_config = BridgeConfig(action_timeout_s=action_timeout_s, max_steps=protocol.max_steps)
-        for gate in ("always", "detect"):
-            gated = [c for c in mine if (c.gate if c.restored else "always") == gate]
-            if not gated or all(episode_log.done(c.name, e.task, e.episode) for c in gated
-                                for e in protocol.episodes()):
-                continue
+        episodes = protocol.episodes()
+        for condition, helping in work:
+            if all(episode_log.done(condition.name, e.task, e.episode) for e in episodes):
+                continue  # as the log was last read; _run_condition claims what is still free
+            gate = gate_of(condition)
             if gate != graph.plan.gate:
                 graph.restart_crt_node(dataclasses.replace(graph.plan, gate=gate))
-            nodes[gate] = graph.identities()
-            for condition in gated:
-                _run_condition(condition, protocol, graph, frames, actions, restorer, sims, bridge_config,
-                               episode_log, on_episode)
-                write_whole_outputs(protocol, conditions, episode_log, nodes, out, revision)
+            nodes.setdefault(gate, graph.identities())
+            if helping:
+                log.info("%s: this shard's share is done; helping with %s from its last episode back",
+                         shard.name, condition.name)
+            _run_condition(condition, protocol, graph, frames, actions, restorer, sims, bridge_config,
+                           episode_log, on_episode, from_end=helping)
+            write_whole_outputs(protocol, conditions, episode_log, nodes, out, revision)
     finally:
         for sim in sims.values():
             sim.close()
@@ -278,9 +359,11 @@ def write_whole_outputs(protocol: Protocol, conditions: list[Condition], episode
 
 def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frames, actions: RecordingActions,
                    restorer: RestorerTally, sims: dict, bridge_config: BridgeConfig, episode_log: EpisodeLog,
-                   on_episode) -> None:
-    todo = [e for e in protocol.episodes() if not episode_log.done(condition.name, e.task, e.episode)]
-    if not todo:
+                   on_episode, *, from_end: bool) -> None:
+    """Runs the condition's episodes that no process has logged or claimed, claiming each before
+    it runs (the first free one, or with ``from_end`` the last)."""
+    planned = episode_log.claim_next(condition.name, protocol.episodes(), from_end=from_end)
+    if planned is None:
         return
     graph.configure(condition)
 
@@ -293,19 +376,37 @@ def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frame
         return Bridge(sims[task], frames, actions, protocol.scene_seeds[0], bridge_config)
 
     try:
-        bridge_for(todo[0].task).warm_up()
-    except TimeoutError as err:
-        raise EvalError(f"{condition.name}: {err}") from err
-    restorer.start()
-    for planned in todo:
-        bridge = bridge_for(planned.task)
-        actions.restart()
-        started = time.monotonic()
-        result = json.loads(bridge.run_episode(planned.episode, (planned.scene.seed, planned.scene.variation))
-                            .to_json())
-        record = _record(protocol, condition, planned, result, bridge.initial_info, actions, time.monotonic() - started)
-        episode_log.append(record | restorer.episode())
-        on_episode(condition.name, len(episode_log.records))
+        try:
+            bridge_for(planned.task).warm_up()
+        except TimeoutError as err:
+            raise EvalError(f"{condition.name}: {err}") from err
+        restorer.start()
+        while planned is not None:
+            bridge = bridge_for(planned.task)
+            actions.restart()
+            started = time.monotonic()
+            result = json.loads(bridge.run_episode(planned.episode, (planned.scene.seed, planned.scene.variation))
+                                .to_json())
+            record = _record(protocol, condition, planned, result, bridge.initial_info, actions,
+                             time.monotonic() - started)
+            episode_log.append(record | restorer.episode())
+            episode_log.release(condition.name, planned.task, planned.episode)
+            on_episode(condition.name, len(episode_log.records))
+            planned = episode_log.claim_next(condition.name, protocol.episodes(), from_end=from_end)
+    finally:
+        if planned is not None:  # stopped mid-episode: another process (or a resume) may run it
+            episode_log.release(condition.name, planned.task, planned.episode)
+
+
+def gate_of(condition: Condition) -> str:
+    """The crt-node gate a condition runs under (an unrestored one does not care: "always")."""
+    return condition.gate if condition.restored else "always"
+
+
+def gate_order(conditions: list[Condition]) -> list[Condition]:
+    """The order a shard runs conditions in: every "always" one, then the gated ones, so crt-node
+    restarts once for the gate."""
+    return sorted(conditions, key=lambda c: gate_of(c) != "always")
 
 
 def _record(protocol: Protocol, condition: Condition, planned: PlannedEpisode, result: dict, info: dict,
