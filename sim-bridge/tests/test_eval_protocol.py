@@ -227,6 +227,26 @@ def test_the_summary_pairs_by_scene_and_the_table_says_what_the_json_says():
     assert "| t | 18/20 | 4/20 | 16/20 |" in table
 
 
+def test_goal_predicates_met_are_tallied_per_task_where_the_simulator_has_them():
+    """LIBERO's episodes record how many goal predicates held at the end: the summary sums them per
+    task, and the table says how far the failures got; Meta-World's records have none and no such
+    table."""
+    records = [{"condition": "clean", "task": "libero_10/7", "episode": e, "success": e == 0,
+                "goals_met": [2, 1, 1, 0][e], "goals": 2} for e in range(4)]
+    records.append({"condition": "clean", "task": "libero_10/5", "episode": 4, "success": False, "goals_met": 0,
+                    "goals": 1})
+    (row,) = summarize(["clean"], records)
+    assert row["goals_per_task"] == {"libero_10/5": [0, 1], "libero_10/7": [4, 8]}
+    results = {"protocol": {"name": "p", "purpose": "dev", "tasks": ["libero_10/5", "libero_10/7"],
+                            "episodes_per_task": 4, "scene_seeds": [500], "max_steps": 520, "size": 128},
+               "protocol_sha256": "ab" * 32, "git_revision": "abc", "summary": [row], "timeouts": 0, "episodes": 5}
+    table = markdown(results)
+    assert "Goal predicates met at the episodes' ends" in table and "| libero_10/7 | 4/8 |" in table
+    plain = summarize(["clean"], [{"condition": "clean", "task": "t", "episode": 0, "success": True}])
+    assert "goals_per_task" not in plain[0]
+    assert "Goal predicates" not in markdown(results | {"summary": plain})
+
+
 def test_a_crt_row_whose_unrestored_cell_is_another_runs_carries_no_test():
     # unrestored = false: "noise" is not this run's condition, so noise+crt has nothing to pair with.
     records = [{"condition": c, "task": "t", "episode": e, "success": e < 3} for c in ("clean", "noise+crt")

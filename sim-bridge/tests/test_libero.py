@@ -26,6 +26,8 @@ def test_libero_10_task_publishes_both_cameras_from_its_init_state(gl, port):
         again = sim.reset(2)
         assert np.allclose(first.state, again.state, atol=1e-6)
         assert np.array_equal(first.images["agentview"], again.images["agentview"])
+        # Two objects to put in the basket: two goal predicates, neither met where the scene starts.
+        assert sim.goals_met() == (0, 2)
 
         tap = LatestSubscriber.frames(session, keys.CAM_RAW)
         frames = HopPublisher(session, keys.CAM_RAW, "sim-bridge")
@@ -35,6 +37,7 @@ def test_libero_10_task_publishes_both_cameras_from_its_init_state(gl, port):
         config = BridgeConfig(action_timeout_s=0.05, max_steps=3)
         result = Bridge(sim, frames, actions, seed=0, config=config).run_episode(2)
         assert (result.steps, result.timeouts, result.task) == (3, 3, "libero_10/0")
+        assert (result.goals_met, result.goals) == (0, 2)
         received = tap.recv(timeout=10)
         assert received is not None
         frame = received.message

@@ -22,14 +22,17 @@ def test_the_expert_puts_the_book_in_the_caddy_in_process(gl):
     try:
         expert = Expert(layout)
         obs = sim.reset(INIT_STATE)
+        assert sim.goals_met() == (0, 1)
         states, actions = [], []
         while len(actions) < MAX_STEPS and not obs.success:
             states.append(obs.state)
             actions.append(expert.act(obs.state))
             obs = sim.step(actions[-1])
+        goals = sim.goals_met()
     finally:
         sim.close()
     assert obs.success, f"no success in {len(actions)} steps; the expert ended in {expert.phase!r}"
+    assert goals == (1, 1)  # the book in the caddy's back compartment: the one goal
     assert all(a.shape == (7,) and np.all(np.abs(a) <= 1) for a in actions)
     # Deterministic: a fresh expert shown the same states acts the same.
     replay = Expert(layout)
@@ -51,5 +54,6 @@ def test_an_expert_episode_succeeds_across_the_bus(gl, port, spawn, tmp_path, co
     (line,) = [json.loads(text) for text in results.read_text().splitlines()]
     assert line["task"] == f"libero_10/{TASK}" and line["episode"] == INIT_STATE
     assert line["success"] is True and line["ended_by"] == "success", line
+    assert (line["goals_met"], line["goals"]) == (1, 1)
     assert line["timeouts"] == 0 and line["stale_actions"] == 0
     expert.kill()

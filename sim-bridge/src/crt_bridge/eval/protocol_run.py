@@ -1,7 +1,8 @@
 """``crt-eval --protocol FILE``: a protocol run, append-only and resumable.
 
 Every finished episode is one line of ``OUT/episodes.jsonl`` (condition, task, episode id, scene,
-scene hash, success, steps, timeouts, per-hop latency), written before the next one starts; a run
+scene hash, success, steps, timeouts, per-hop latency; on LIBERO the goal predicates met at the
+end), written before the next one starts; a run
 that is stopped starts again where it was, so a protocol of hours can span several sittings and
 nothing is lost. A log belongs to one protocol file (its sha256): resuming under another is refused.
 ``results.json``, ``table.md`` and ``table.png`` are rewritten from the log after every condition
@@ -417,6 +418,7 @@ def _record(protocol: Protocol, condition: Condition, planned: PlannedEpisode, r
         "variation": planned.scene.variation, "scene_hash": scene_hash(info), "success": bool(result["success"]),
         "steps": result["steps"], "timeouts": result["timeouts"], "stale_actions": result["stale_actions"],
         "ended_by": result["ended_by"], "wall_s": round(wall_s, 3),
+        **({"goals_met": result["goals_met"], "goals": result["goals"]} if result.get("goals") else {}),
         "latency_ms": {row["segment"]: {"p50": round(row["p50_ms"], 3), "p99": round(row["p99_ms"], 3)}
                        for row in actions.latencies.summary()},
     }

@@ -25,8 +25,13 @@ def _base(name: str) -> str:
 def summarize(conditions: list[str], episodes: list[dict]) -> list[dict]:
     """One summary per condition, in protocol order, from the episode records."""
     by_condition: dict[str, dict] = {name: {} for name in conditions}
+    goals: dict[str, dict[str, list[int]]] = {name: {} for name in conditions}
     for record in episodes:
         by_condition[record["condition"]][(record["task"], record["episode"])] = bool(record["success"])
+        if record.get("goals"):
+            tally = goals[record["condition"]].setdefault(record["task"], [0, 0])
+            tally[0] += record["goals_met"]
+            tally[1] += record["goals"]
     clean = by_condition.get("clean", {})
     clean_rate = sum(clean.values()) / len(clean) if clean else None
     out = []
@@ -37,6 +42,8 @@ def summarize(conditions: list[str], episodes: list[dict]) -> list[dict]:
         row = {"name": name, "k": k, "n": n, "success_rate": k / n if n else None, "wilson95": [low, high],
                "ratio_to_clean": (k / n) / clean_rate if n and clean_rate else None,
                "per_task": _per_task(outcomes)}
+        if goals[name]:  # simulators with goal predicates (LIBERO): how far the episodes got
+            row["goals_per_task"] = dict(sorted(goals[name].items()))
         # The unrestored cell, unless this run left it to another (a protocol's unrestored = false):
         # there is nothing here to pair with then, and no test to print.
         if "+crt" in name and _base(name) in by_condition:
@@ -80,11 +87,26 @@ def _per_task_lines(summary: list[dict]) -> list[str]:
     """A task x condition table of k/n (results written before it was recorded have none)."""
     if not summary or any("per_task" not in row for row in summary):
         return []
-    tasks = sorted({task for row in summary for task in row["per_task"]})
-    lines = ["", "Per task (k/n):", "", "| task | " + " | ".join(row["name"] for row in summary) + " |",
-             "|---|" + "---:|" * len(summary)]
+    return _task_table(summary, "per_task", "Per task (k/n):")
+
+
+def _goal_lines(summary: list[dict]) -> list[str]:
+    """A task x condition table of goal predicates met at the episodes' ends, of all their goals
+    (runs of simulators without goal predicates, and runs before they were recorded, have none)."""
+    rows = [row for row in summary if "goals_per_task" in row]
+    if not rows:
+        return []
+    return _task_table(rows, "goals_per_task", "Goal predicates met at the episodes' ends, of all their goals "
+                                               "(how far the failures got):")
+
+
+def _task_table(rows: list[dict], key: str, title: str) -> list[str]:
+    """A task x condition markdown table of each row's ``key`` (task -> [count, of])."""
+    tasks = sorted({task for row in rows for task in row[key]})
+    lines = ["", title, "", "| task | " + " | ".join(row["name"] for row in rows) + " |",
+             "|---|" + "---:|" * len(rows)]
     for task in tasks:
-        cells = [("{}/{}".format(*row["per_task"][task]) if task in row["per_task"] else "--") for row in summary]
+        cells = [("{}/{}".format(*row[key][task]) if task in row[key] else "--") for row in rows]
         lines.append(f"| {task.removeprefix('metaworld/')} | " + " | ".join(cells) + " |")
     return lines
 
@@ -132,6 +154,7 @@ def markdown(results: dict) -> str:
               "machine's 2 cores)."]
     lines += _gate_lines(results, len(cameras_of(protocol)))
     lines += _per_task_lines(results["summary"])
+    lines += _goal_lines(results["summary"])
     return "\n".join(lines) + "\n"
 
 

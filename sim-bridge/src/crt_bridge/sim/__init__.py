@@ -46,6 +46,12 @@ class Simulator(Protocol):
 
     def step(self, action: np.ndarray) -> Observation: ...
 
+    def goals_met(self) -> tuple[int, int] | None:
+        """How many of the task's goal predicates hold now, of how many: how far a failed episode
+        got (LIBERO's goals are conjunctions, e.g. two objects in the basket). None where the task
+        has one success test and nothing in between (Meta-World)."""
+        ...
+
     def close(self) -> None: ...
 
 

@@ -76,6 +76,10 @@ class EpisodeResult:
     action_age_steps_max: int | None = None
     action_age_ms_p50: float | None = None
     action_age_ms_max: float | None = None
+    # How many of the task's goal predicates held at the end, of how many (None where the task has
+    # one success test): how far a failed episode got.
+    goals_met: int | None = None
+    goals: int | None = None
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -243,6 +247,7 @@ class Bridge:
                 ended_by = "time_limit"
                 break
         wall = time.monotonic() - started
+        goals_met, goals = self.sim.goals_met() or (None, None)
         return EpisodeResult(
             task=self.sim.task,
             episode=episode,
@@ -256,5 +261,7 @@ class Bridge:
             steps_per_s=round(steps / wall, 3) if wall > 0 else 0.0,
             ended_by=ended_by,
             late_ticks=late_ticks,
+            goals_met=goals_met,
+            goals=goals,
             **ages.summary(),
         )

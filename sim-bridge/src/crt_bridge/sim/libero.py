@@ -308,6 +308,12 @@ class LiberoSim:
         self._steps += 1
         return self._observation(obs, float(reward), bool(self._env.check_success()), info)
 
+    def goals_met(self) -> tuple[int, int]:
+        """How many of the BDDL goal's predicates hold now (LIBERO succeeds when all do)."""
+        env = self._env.env
+        goals = env.parsed_problem["goal_state"]
+        return sum(bool(env._eval_predicate(goal)) for goal in goals), len(goals)
+
     def _make_current(self) -> None:
         # robosuite makes its GL context current only when it creates it, and renders into whichever
         # is current: with two simulators in one process (an A/B check) each must claim its own.

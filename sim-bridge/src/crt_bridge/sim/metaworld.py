@@ -156,6 +156,9 @@ class MetaWorldSim:
         placement = [float(v) for v in self._env._last_rand_vec]
         return Observation(images=self._render(), state=state, info={"variation": self.variation, "scene": placement})
 
+    def goals_met(self) -> None:
+        return None  # one success test per task, nothing in between
+
     def step(self, action: np.ndarray, render: bool = True) -> Observation:
         """One control step; ``render=False`` skips the cameras (images is then empty), for data
         collectors that keep only some steps' frames."""
