@@ -66,8 +66,9 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="crt-eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--protocol", type=Path, help="run a protocol file (eval/protocols/*.toml): its tasks, scenes, "
                    "step cap, conditions, policy and CRT; OUT/episodes.jsonl is appended to and resumed")
-    p.add_argument("--shard", metavar="I/N", help="with --protocol: run only shard I's share of the "
-                   "conditions, beside the other N-1 shards (each on its own --zenoh-port, all with the same --out)")
+    p.add_argument("--shard", metavar="I/N", help="with --protocol: run shard I's share of the conditions "
+                   "first, beside the other N-1 shards (each on its own --zenoh-port, all with the same --out), "
+                   "then help with their unfinished episodes")
     p.add_argument("--task", action="append", default=[], help="repeatable; bare names are Meta-World")
     p.add_argument("--benchmark", choices=["mt50", "libero_10"])
     p.add_argument("--episodes", type=int, default=10, help="per task")
