@@ -5,6 +5,7 @@ with the other's share) gives the same episodes; a file that is not the pinned o
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -207,6 +208,11 @@ def test_processes_on_one_folder_claim_distinct_episodes(tmp_path):
     entries = json.loads((tmp_path / CLAIMS).read_text())
     (tmp_path / CLAIMS).write_text(json.dumps([e | {"pid": int(gone.stdout)} for e in entries]))
     resumed = EpisodeLog(path, protocol)
+    assert resumed.claim_next("clean", episodes).episode == 1
+    # ... and so are those of a process whose pid a later one was given (this one, started later).
+    entries = json.loads((tmp_path / CLAIMS).read_text())
+    assert entries[-1]["pid"] == os.getpid() and entries[-1]["started"] is not None
+    (tmp_path / CLAIMS).write_text(json.dumps([e | {"started": e["started"] - 1} for e in entries]))
     assert resumed.claim_next("clean", episodes).episode == 1
     resumed.release("clean", "reach-v3", 1)
     assert not (tmp_path / CLAIMS).exists()  # no live claim left, no file left

@@ -115,6 +115,16 @@ class DuplicateEpisode(EvalError):
     """An episode is already in the log: a process that did not claim it ran it."""
 
 
+def _start_time(pid: int) -> int | None:
+    """When process ``pid`` started (clock ticks since boot, Linux's /proc), None where unknown: with
+    the pid it tells the claimant from a later process given the same pid."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat.rsplit(")", 1)[1].split()[19])  # field 22, counted after the command's ")"
+
+
 def _alive(claim: dict) -> bool:
     """Whether the process that made ``claim`` still runs (one on another host is taken to)."""
     if claim["host"] != socket.gethostname():
@@ -124,8 +134,9 @@ def _alive(claim: dict) -> bool:
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
-    return True
+        pass
+    started = claim.get("started")
+    return started is None or _start_time(claim["pid"]) in (None, started)
 
 
 class EpisodeLog:
@@ -193,7 +204,8 @@ class EpisodeLog:
             if not free:
                 return None
             pick = free[-1] if from_end else free[0]
-            running[(condition, pick.task, pick.episode)] = {"pid": os.getpid(), "host": socket.gethostname()}
+            running[(condition, pick.task, pick.episode)] = {"pid": os.getpid(), "host": socket.gethostname(),
+                                                             "started": _start_time(os.getpid())}
             self._write_running(running)
             return pick
 
@@ -210,7 +222,7 @@ class EpisodeLog:
         if not self.claims.exists():
             return {}
         entries = json.loads(self.claims.read_text())
-        return {(e["condition"], e["task"], e["episode"]): {"pid": e["pid"], "host": e["host"]}
+        return {(e["condition"], e["task"], e["episode"]): {k: e.get(k) for k in ("pid", "host", "started")}
                 for e in entries if _alive(e)}
 
     def _write_running(self, running: dict[tuple[str, str, int], dict]) -> None:
