@@ -111,10 +111,6 @@ def scene_hash(info: dict) -> str:
     return hashlib.sha256(json.dumps([round(v, 9) for v in placement]).encode()).hexdigest()[:16]
 
 
-class DuplicateEpisode(EvalError):
-    """An episode is already in the log: a process that did not claim it ran it."""
-
-
 def _start_time(pid: int) -> int | None:
     """When process ``pid`` started (clock ticks since boot, Linux's /proc), None where unknown: with
     the pid it tells the claimant from a later process given the same pid."""
@@ -239,8 +235,8 @@ class EpisodeLog:
         with self.locked():
             self._reload()
             if key in self._done:
-                raise DuplicateEpisode(f"{self.path}: {key[0]} {key[1]} episode {key[2]} is already in the log: "
-                                       "another process ran it without claiming it")
+                raise EvalError(f"{self.path}: {key[0]} {key[1]} episode {key[2]} is already in the log: "
+                                "another process ran it without claiming it")
             for other in self.records:
                 if (other["condition"], other["task"], other["scene_hash"]) == (key[0], key[1], record["scene_hash"]):
                     raise EvalError(f"{record['task']}: episode {record['episode']} is the scene of episode "
@@ -345,7 +341,7 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
             if helping:
                 log.info("%s: this shard's share is done; helping with %s from its last episode back",
                          shard.name, condition.name)
-            _run_condition(condition, protocol, graph, frames, actions, restorer, sims, bridge_config,
+            _run_condition(condition, episodes, protocol, graph, frames, actions, restorer, sims, bridge_config,
                            episode_log, on_episode, from_end=helping)
             write_whole_outputs(protocol, conditions, episode_log, nodes, out, revision)
     finally:
@@ -370,12 +366,12 @@ def write_whole_outputs(protocol: Protocol, conditions: list[Condition], episode
         return write_outputs(protocol, conditions, episode_log.read(), nodes, out, revision)
 
 
-def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frames, actions: RecordingActions,
-                   restorer: RestorerTally, sims: dict, bridge_config: BridgeConfig, episode_log: EpisodeLog,
-                   on_episode, *, from_end: bool) -> None:
-    """Runs the condition's episodes that no process has logged or claimed, claiming each before
-    it runs (the first free one, or with ``from_end`` the last)."""
-    planned = episode_log.claim_next(condition.name, protocol.episodes(), from_end=from_end)
+def _run_condition(condition: Condition, episodes: list[PlannedEpisode], protocol: Protocol, graph: Graph, frames,
+                   actions: RecordingActions, restorer: RestorerTally, sims: dict, bridge_config: BridgeConfig,
+                   episode_log: EpisodeLog, on_episode, *, from_end: bool) -> None:
+    """Runs the condition's ``episodes`` that no process has logged or claimed, claiming each
+    before it runs (the first free one, or with ``from_end`` the last)."""
+    planned = episode_log.claim_next(condition.name, episodes, from_end=from_end)
     if planned is None:
         return
     graph.configure(condition)
@@ -405,7 +401,7 @@ def _run_condition(condition: Condition, protocol: Protocol, graph: Graph, frame
             episode_log.append(record | restorer.episode())
             episode_log.release(condition.name, planned.task, planned.episode)
             on_episode(condition.name, len(episode_log.records))
-            planned = episode_log.claim_next(condition.name, protocol.episodes(), from_end=from_end)
+            planned = episode_log.claim_next(condition.name, episodes, from_end=from_end)
     finally:
         if planned is not None:  # stopped mid-episode: another process (or a resume) may run it
             episode_log.release(condition.name, planned.task, planned.episode)
