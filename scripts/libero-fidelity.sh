@@ -12,6 +12,7 @@ cd "$(dirname "$0")/.."
 policy=${1:?a LIBERO policy folder}
 out=${2:?an output folder}
 shift 2
+mkdir -p "$out"
 export OMP_WAIT_POLICY=PASSIVE
 data=()
 for spec in centered-square gaussian-noise_0.2 horizontal-lines_0.5 horizontal-lines_0.2 water-drops; do

@@ -6,6 +6,7 @@
 #
 #   scripts/libero-table-analysis.sh RUN FIDELITY_JSON [EARLIER_RUN] > RUN/analysis.md
 #
+# It also writes the proxy study's numbers to RUN/proxy-study.json.
 # Run it only on a whole run (crt-eval has written RUN/results.json): it reads the outcomes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
