@@ -100,6 +100,12 @@ def test_a_resumed_protocol_run_equals_an_uninterrupted_one(tmp_path, port, rust
     assert names[-2:] == ["clean+crt@detect", "centered-square+crt@detect"]
     assert all(row["n"] == 2 for row in results["summary"])
     assert (resumed / "table.md").read_text() == markdown(results)
+    # Every episode names the machine whose numerics it ran under: here one, this one.
+    from crt_bridge.eval.host import this_host
+    host, description = this_host()
+    assert list(results["hosts"]) == [host] and sum(results["hosts"][host]["episodes"].values()) == 12
+    assert results["hosts"][host]["cpu"] == description["cpu"] and "episodes_without_host" not in results
+    assert f"Host: every episode on one machine's numerics, `{host}`" in (resumed / "table.md").read_text()
 
     # What crt-node did, per condition, summed from each episode's counts (so a resumed run has
     # them too): the always-gate rows restored every image; the dark-frame detector passes every

@@ -465,10 +465,57 @@ def test_two_protocol_runs_compare_by_scene_and_refuse_other_scenes(tmp_path):
     cells = [cell.strip() for cell in row.strip("|").split("|")]
     # Episodes 0-7 only a succeeds, 8 only b, 9 neither: 8 against 1, exact McNemar p = 20/512.
     assert cells[2].startswith("8/10") and cells[3].startswith("1/10") and cells[4] == "1/10"
-    assert cells[6] == "0.0391" and cells[7] == "n/a vs n/a", "a protocol run has no latency summary"
+    assert cells[6] == "0.0391" and cells[8] == "n/a vs n/a", "a protocol run has no latency summary"
+    assert cells[7] == "n/a", "logs from before hosts were recorded cannot say"
     other = run("c", {"lines": [False] * 10}, "abcdefghiz")
     with pytest.raises(SystemExit, match="ran other scenes"):
         compare(a, other)
+    # With hosts recorded, the pairs that ran on one machine's numerics are counted.
+    for folder, hosts in ((a, "x" * 10), (b, "x" * 7 + "yyy")):
+        lines = [json.loads(line) for line in (folder / "episodes.jsonl").read_text().splitlines()]
+        (folder / "episodes.jsonl").write_text("".join(json.dumps(r | {"host": hosts[r["episode"]]}) + "\n"
+                                                       for r in lines))
+    row = next(line for line in compare(a, b).splitlines() if line.startswith("| lines+crt | lines |"))
+    assert [cell.strip() for cell in row.strip("|").split("|")][7] == "7/10"
+
+
+def test_a_hosts_numerics_are_named_by_its_vector_extensions_and_libraries():
+    """Two machines differing only in AVX-512 get two ids; a flag no kernel reads changes nothing."""
+    from crt_bridge.eval.host import describe, host_id
+
+    libraries = {"onnxruntime": "1.32.0", "torch": "2.9.0"}
+    avx2 = "processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse4_1 avx avx2 fma hypervisor\n" \
+           "processor\t: 1\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse4_1 avx avx2 fma hypervisor\n"
+    description = describe(avx2, libraries)
+    assert description == {"cpu": "AMD EPYC", "vector_extensions": ["sse4_1", "avx", "avx2", "fma"],
+                           "libraries": libraries}
+    assert host_id(describe(avx2.replace("hypervisor", "vmx"), libraries)) == host_id(description)
+    assert host_id(describe(avx2.replace("avx2", "avx2 avx512f"), libraries)) != host_id(description)
+    assert host_id(describe(avx2, libraries | {"torch": "2.9.1"})) != host_id(description)
+
+
+def test_results_count_each_hosts_episodes_and_the_table_names_the_split_conditions():
+    from crt_bridge.eval.protocol_run import hosts_of
+
+    records = ([{"condition": "clean", "task": "t", "episode": e, "success": True, "host": "aaa"} for e in range(3)]
+               + [{"condition": "noise", "task": "t", "episode": e, "success": True, "host": "aaa" if e else "bbb"}
+                  for e in range(3)])
+    described = {"aaa": {"cpu": "A", "vector_extensions": ["avx2"]}, "bbb": {"cpu": "B", "vector_extensions": []}}
+    hosts = hosts_of(records, described)
+    assert hosts == {"hosts": {"aaa": {"cpu": "A", "vector_extensions": ["avx2"], "episodes": {"clean": 3, "noise": 2}},
+                               "bbb": {"cpu": "B", "vector_extensions": [], "episodes": {"noise": 1}}}}
+    assert hosts_of(records + [{"condition": "clean", "task": "t", "episode": 9, "success": True}], described)[
+        "episodes_without_host"] == 1
+    assert hosts_of([{"condition": "clean", "task": "t", "episode": 0, "success": True}], {}) == {
+        "episodes_without_host": 1}
+    summary = summarize(["clean", "noise"], records)
+    results = {"protocol": {"name": "p", "purpose": "dev", "tasks": ["t"], "episodes_per_task": 3,
+                            "scene_seeds": [500], "max_steps": 10, "size": 64},
+               "protocol_sha256": "ab" * 32, "git_revision": "abc", "summary": summary, "timeouts": 0, "episodes": 6}
+    table = markdown(results | hosts)
+    assert ("Hosts: `aaa` (A; avx2): 5 episodes; `bbb` (B; none listed): 1 episodes. Episodes paired across hosts "
+            "may differ by rounding alone; conditions split between hosts: noise.") in table
+    assert "Host" not in markdown(results), "a log from before hosts were recorded says nothing"
 
 
 def test_the_bars_say_which_are_met_and_by_how_many_episodes_a_miss_falls_short():

@@ -9,7 +9,9 @@ Without ``--pair``, every ``X+crt`` condition of A is paired with ``X`` of B: th
 in-process comparison (A restores on the bus through crt-node, B runs the corrupted frames into a
 policy that carries ``CrtRestoreStep``; see ``results/lerobot-step/``). Prints markdown: per pair
 ``k/n`` for both with Wilson intervals, how many episodes agree, the exact McNemar p of the
-disagreements, the steps each episode took, and the sim-to-action loop latency of both runs.
+disagreements, the steps each episode took, how many pairs ran on one host's numerics
+(``crt_bridge.eval.host``: pairs across hosts may differ by rounding alone), and the sim-to-action
+loop latency of both runs.
 """
 
 from __future__ import annotations
@@ -46,6 +48,13 @@ def _other_scenes(a: dict, b: dict) -> bool:
     return "scene_hash" in a and "scene_hash" in b and a["scene_hash"] != b["scene_hash"]
 
 
+def _same_host(pairs: list[tuple[dict, dict]]) -> str:
+    """How many pairs both ran on one host; n/a where either record names none (older logs)."""
+    if any("host" not in a or "host" not in b for a, b in pairs):
+        return "n/a"
+    return f"{sum(a['host'] == b['host'] for a, b in pairs)}/{len(pairs)}"
+
+
 def _loop(condition: dict) -> dict:
     return next((row for row in condition["latency"] if row["segment"] == "loop"), {})
 
@@ -61,8 +70,8 @@ def compare(run_a: Path, run_b: Path, pairs: list[tuple[str, str]] | None = None
         raise SystemExit(f"no conditions to pair between {run_a} ({sorted(a)}) and {run_b} ({sorted(b)})")
     lines = [f"# {run_a.name} against {run_b.name}, paired by scene", "",
              f"| {run_a.name} | {run_b.name} | k/n {run_a.name} | k/n {run_b.name} | same outcome | "
-             "same steps | McNemar p | loop p50 / p99 ms | steps/s |",
-             "|---|---|---:|---:|---:|---:|---:|---|---|"]
+             "same steps | McNemar p | same host | loop p50 / p99 ms | steps/s |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---|---|"]
     for name_a, name_b in pairs:
         ea, eb = _outcomes(a[name_a]), _outcomes(b[name_b])
         common = sorted(set(ea) & set(eb))
@@ -82,10 +91,11 @@ def compare(run_a: Path, run_b: Path, pairs: list[tuple[str, str]] | None = None
         latency = " vs ".join(f"{row['p50_ms']:.1f} / {row['p99_ms']:.1f}" if row else "n/a" for row in loops)
         rate = " vs ".join(f"{c['steps_per_s']:.1f}" for c in (a[name_a], b[name_b]))
         lines.append(f"| {name_a} | {name_b} | {cells[0]} | {cells[1]} | {same}/{len(common)} | "
-                     f"{same_steps}/{len(common)} | {test.p:.3g} | {latency} | {rate} |")
+                     f"{same_steps}/{len(common)} | {test.p:.3g} | {_same_host([(ea[k], eb[k]) for k in common])} | "
+                     f"{latency} | {rate} |")
     lines += ["", "Loop: from the simulator publishing a step's frame to its action arriving back (crt-eval's "
-              "`loop` segment); steps/s: a condition's steps over its wall time. Both runs on this machine, one "
-              "after the other."]
+              "`loop` segment); steps/s: a condition's steps over its wall time. Same host: pairs that both ran "
+              "under one machine's numerics (n/a: a log from before hosts were recorded)."]
     return "\n".join(lines) + "\n"
 
 

@@ -40,6 +40,7 @@ from crt_bridge.bus import HopPublisher, LatestSubscriber, keys, open_session
 from crt_bridge.bus.health import directory_sha256, file_sha256
 from crt_bridge.bus.session import frame_pool
 from crt_bridge.eval.graph import EvalError, Graph, GraphPlan
+from crt_bridge.eval.host import this_host
 from crt_bridge.eval.protocol import REPO, PlannedEpisode, Protocol
 from crt_bridge.eval.report import bar_plot, markdown, summarize
 from crt_bridge.eval.restorer import RestorerTally, crt_node_by_condition, totals
@@ -356,14 +357,19 @@ def write_whole_outputs(protocol: Protocol, conditions: list[Condition], episode
                         nodes: dict[str, dict], out: Path, revision: str) -> dict:
     """The outputs of every shard's episodes, written holding the folder's lock. The nodes a shard
     saw are added to those already recorded (shards run the same pinned files, so a gate's
-    entry is the same whoever wrote it)."""
+    entry is the same whoever wrote it), and so is this process's host to the hosts of the
+    sittings before (a record carries only its host's id)."""
+    host, description = this_host()
+    hosts = {host: description}
     with episode_log.locked():
         recorded = out / "results.json"
         if recorded.exists():
             earlier = json.loads(recorded.read_text())
             if earlier.get("protocol_sha256") == protocol.sha256:
                 nodes = earlier.get("nodes", {}) | nodes
-        return write_outputs(protocol, conditions, episode_log.read(), nodes, out, revision)
+                hosts = {h: {k: v for k, v in d.items() if k != "episodes"}
+                         for h, d in earlier.get("hosts", {}).items()} | hosts
+        return write_outputs(protocol, conditions, episode_log.read(), nodes, out, revision, hosts)
 
 
 def _run_condition(condition: Condition, episodes: list[PlannedEpisode], protocol: Protocol, graph: Graph, frames,
@@ -425,7 +431,7 @@ def _record(protocol: Protocol, condition: Condition, planned: PlannedEpisode, r
         "task": planned.task, "episode": planned.episode, "scene_seed": planned.scene.seed,
         "variation": planned.scene.variation, "scene_hash": scene_hash(info), "success": bool(result["success"]),
         "steps": result["steps"], "timeouts": result["timeouts"], "stale_actions": result["stale_actions"],
-        "ended_by": result["ended_by"], "wall_s": round(wall_s, 3),
+        "ended_by": result["ended_by"], "wall_s": round(wall_s, 3), "host": this_host()[0],
         **({"goals_met": result["goals_met"], "goals": result["goals"]} if result.get("goals") else {}),
         "latency_ms": {row["segment"]: {"p50": round(row["p50_ms"], 3), "p99": round(row["p99_ms"], 3)}
                        for row in actions.latencies.summary()},
@@ -433,8 +439,9 @@ def _record(protocol: Protocol, condition: Condition, planned: PlannedEpisode, r
 
 
 def write_outputs(protocol: Protocol, conditions: list[Condition], records: list[dict], nodes: dict,
-                  out: Path, revision: str) -> dict:
-    """results.json from the log, then table.md and table.png from results.json."""
+                  out: Path, revision: str, hosts: dict[str, dict] | None = None) -> dict:
+    """results.json from the log, then table.md and table.png from results.json. ``hosts``
+    describes host ids; only the hosts the log's episodes name are kept, with their counts."""
     names = [c.name for c in conditions]
     wall = {name: sum(r["wall_s"] for r in records if r["condition"] == name) for name in names}
     count = {name: sum(1 for r in records if r["condition"] == name) for name in names}
@@ -450,10 +457,24 @@ def write_outputs(protocol: Protocol, conditions: list[Condition], records: list
         "episodes_per_minute": {name: round(60 * count[name] / wall[name], 2) if wall[name] else None
                                 for name in names},
         "summary": summarize(names, records),
+        **hosts_of(records, hosts or {}),
     }
     (out / "results.json").write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
     render(out)
     return results
+
+
+def hosts_of(records: list[dict], described: dict[str, dict]) -> dict:
+    """results.json's ``hosts``: each host id the episodes name, its description where one is
+    known, and the episodes that ran there per condition (logs from before hosts were recorded
+    have none, counted as ``episodes_without_host``)."""
+    hosts: dict[str, dict] = {}
+    for record in records:
+        if "host" in record:
+            entry = hosts.setdefault(record["host"], described.get(record["host"], {}) | {"episodes": {}})
+            entry["episodes"][record["condition"]] = entry["episodes"].get(record["condition"], 0) + 1
+    unrecorded = sum("host" not in r for r in records)
+    return ({"hosts": hosts} if hosts else {}) | ({"episodes_without_host": unrecorded} if unrecorded else {})
 
 
 def render(out: Path) -> None:

@@ -83,6 +83,31 @@ def _gate_lines(results: dict, cameras: int) -> list[str]:
                 f"{failed}."]
 
 
+def _host_lines(results: dict) -> list[str]:
+    """The machines the episodes ran on (``crt_bridge.eval.host``), and the conditions split
+    between machines: episodes paired across two machines may differ by rounding alone (logs
+    from before hosts were recorded say nothing)."""
+    hosts = results.get("hosts", {})
+    if not hosts:
+        return []
+    unrecorded = results.get("episodes_without_host", 0)
+
+    def named(host: str, entry: dict) -> str:
+        extensions = ", ".join(entry.get("vector_extensions", [])) or "none listed"
+        return f"`{host}` ({entry.get('cpu', 'not described')}; {extensions})"
+
+    if len(hosts) == 1 and not unrecorded:
+        host, entry = next(iter(hosts.items()))
+        return ["", f"Host: every episode on one machine's numerics, {named(host, entry)}."]
+    cells = [f"{named(h, e)}: {sum(e['episodes'].values())} episodes" for h, e in hosts.items()]
+    if unrecorded:
+        cells.append(f"not recorded: {unrecorded} episodes")
+    split = sorted({c for e in hosts.values() for c in e["episodes"]
+                    if sum(c in other["episodes"] for other in hosts.values()) > 1})
+    return ["", f"Hosts: {'; '.join(cells)}. Episodes paired across hosts may differ by rounding alone"
+                + (f"; conditions split between hosts: {', '.join(split)}." if split else ".")]
+
+
 def _per_task_lines(summary: list[dict]) -> list[str]:
     """A task x condition table of k/n (results written before it was recorded have none)."""
     if not summary or any("per_task" not in row for row in summary):
@@ -153,6 +178,7 @@ def markdown(results: dict) -> str:
               "condition's episodes over their wall time (simulation, bus, restoration and policy; this "
               "machine's 2 cores)."]
     lines += _gate_lines(results, len(cameras_of(protocol)))
+    lines += _host_lines(results)
     lines += _per_task_lines(results["summary"])
     lines += _goal_lines(results["summary"])
     return "\n".join(lines) + "\n"
