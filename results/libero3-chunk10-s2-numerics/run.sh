@@ -33,7 +33,7 @@ reruns = [r for r in map(json.loads, open(sys.argv[2]))
           if test.get((r["condition"], r["task"], r["episode"])) != r]
 here = Path(sys.argv[3])
 (here / "reruns.jsonl").write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in reruns))
-lines = ["| condition | task | episode | first sitting: steps, success | gated, later sitting: steps, "
+lines = ["| condition | task | episode | in the test log: steps, success | gated twin (third sitting): steps, "
          "success, images passed through | rerun here: steps, success | rerun equals |",
          "|---|---|---:|---|---|---|---|"]
 for r in reruns:
@@ -41,7 +41,7 @@ for r in reruns:
     gated = test[(r["condition"] + "@detect", r["task"], r["episode"])]
     outcome = lambda e: f"{e['steps']}, {'yes' if e['success'] else 'no'}"
     equals = ("the gated twin" if (r["steps"], r["success"]) == (gated["steps"], gated["success"])
-              else "the first sitting" if (r["steps"], r["success"]) == (first["steps"], first["success"])
+              else "the test log" if (r["steps"], r["success"]) == (first["steps"], first["success"])
               else "neither")
     lines.append(f"| {r['condition']} | {r['task']} | {r['episode']} | {outcome(first)} | "
                  f"{outcome(gated)}, {gated['gate_passed_through']} | {outcome(r)} | {equals} |")
