@@ -100,6 +100,14 @@ def test_a_resumed_protocol_run_equals_an_uninterrupted_one(tmp_path, port, rust
     assert names[-2:] == ["clean+crt@detect", "centered-square+crt@detect"]
     assert all(row["n"] == 2 for row in results["summary"])
     assert (resumed / "table.md").read_text() == markdown(results)
+    # Run again on the whole log: no node starts (none writes a log), the outputs are the same.
+    table = (resumed / "table.md").read_text()
+    for node_log in (resumed / "logs").rglob("*.log"):
+        node_log.unlink()
+    whole_again = crt_eval(protocol, resumed, port, bin_dir)
+    assert whole_again.returncode == 0, whole_again.stderr[-3000:]
+    assert "nothing runs" in whole_again.stderr and not list((resumed / "logs").rglob("*.log"))
+    assert (resumed / "table.md").read_text() == table
     # Every episode names the machine whose numerics it ran under: here one, this one.
     from crt_bridge.eval.host import this_host
     host, description = this_host()

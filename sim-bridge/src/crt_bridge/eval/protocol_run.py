@@ -308,6 +308,10 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
     out.mkdir(parents=True, exist_ok=True)
     episode_log = EpisodeLog(out / LOG, protocol)
     conditions = protocol.conditions()
+    if all(episode_log.done(c.name, e.task, e.episode) for c in conditions for e in protocol.episodes()):
+        # Nothing to run: start no node (they would only add their logs), rewrite the outputs.
+        log.info("every episode is in %s: the outputs are rewritten, nothing runs", out / LOG)
+        return write_whole_outputs(protocol, conditions, episode_log, {}, out, revision)
     mine = shard.take(conditions)
     plan = GraphPlan(
         zenoh_port=zenoh_port, corruption_seed=protocol.corruption_seed, needs_crt=protocol.model is not None,
