@@ -59,10 +59,25 @@ def test_fixture_interface_is_stable():
 
 
 def test_fixture_is_reproducible(tmp_path):
+    """`make fixtures` makes the committed fixture again: the same network, to float rounding.
+
+    Not to the bit: PyTorch draws the initial weights with kernels chosen by the CPU's vector
+    extensions, and the fixture made on one machine differs from the one made on an AVX2-only
+    machine by one rounding (7e-9) in two weight tensors, so the weights' sha256 differ."""
     out = tmp_path / "again.onnx"
     assert main(["--random-init", "--preset", "tiny", "--seed", "0", "--size", "64", "--out", str(out)]) == 0
     a, b = read_onnx_metadata(out), read_onnx_metadata(FIXTURE)
-    assert a["crt.weights_sha256"] == b["crt.weights_sha256"]
+    interface = ("crt.preset", "crt.input_size", "crt.dynamic_hw", "crt.hw_multiple_of")
+    assert [a[k] for k in interface] == [b[k] for k in interface]
+    x = _frames(2, 64, 64).numpy()
+    again, committed = (ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(
+        ["restored"], {"image": x})[0] for path in (out, FIXTURE))
+    assert np.abs(again - committed).max() < 1e-5
+    # A network the seed did not make is told apart.
+    other = tmp_path / "other.onnx"
+    assert main(["--random-init", "--preset", "tiny", "--seed", "1", "--size", "64", "--out", str(other)]) == 0
+    elsewhere = ort.InferenceSession(str(other), providers=["CPUExecutionProvider"]).run(["restored"], {"image": x})[0]
+    assert np.abs(elsewhere - committed).max() > 1e-3
 
 
 @pytest.mark.parametrize("dynamic_hw,mask_gate", [(True, False), (False, False), (True, True)])
@@ -115,3 +130,11 @@ def test_int8_twin_keeps_the_interface_and_says_what_it_cost(tmp_path):
     x = _frames(2, 40, 48).numpy()
     a, b = fp32.run(["restored"], {"image": x})[0], int8.run(["restored"], {"image": x})[0]
     assert 0 < np.abs(a - b).max() < 0.05  # quantised (not a copy), and close
+    # Weights in 7 bits, so that CPUs without VNNI do not saturate (crt_models.quantize): the
+    # check above can pass on a VNNI machine with 8-bit weights; this one cannot.
+    import onnx
+    from onnx import numpy_helper
+
+    weights = [numpy_helper.to_array(t) for t in onnx.load(str(out)).graph.initializer
+               if t.data_type == onnx.TensorProto.INT8]
+    assert weights and max(int(np.abs(w.astype(np.int16)).max()) for w in weights) <= 64

@@ -75,12 +75,19 @@ def test_shipped_crt_metadata_says_what_it_is(benchmark):
 
 @pytest.mark.parametrize("model", ["metaworld-128-gated", "libero-128-gated"])
 def test_int8_twins_say_what_they_cost_and_cost_at_most_a_tenth_of_a_db(model):
+    """The recorded cost, and the cost measured again on the machine running the test: int8 kernels
+    differ by CPU (crt_models.quantize: 8-bit weights saturated on a CPU without VNNI, -0.22 dB
+    where the machine that made the twin had measured -0.013)."""
+    from crt_models.quantize import psnr_deltas
+
     meta = {p.key: p.value for p in onnx.load(str(MODELS / f"{model}-int8.onnx")).metadata_props}
     fp32 = {p.key: p.value for p in onnx.load(str(MODELS / f"{model}.onnx")).metadata_props}
     assert meta["crt.weights_sha256"] == fp32["crt.weights_sha256"]
     assert hashlib.sha256((MODELS / f"{model}.onnx").read_bytes()).hexdigest() in meta["crt.int8"]
     deltas = json.loads(meta["crt.int8_psnr_delta_db"])
     assert set(deltas) == FIVE and all(delta >= -0.1 for delta in deltas.values()), deltas
+    here = psnr_deltas(MODELS / f"{model}.onnx", MODELS / f"{model}-int8.onnx", [str(FRAMES / SAMPLES[model])])
+    assert set(here) == FIVE and all(delta >= -0.1 for delta in here.values()), here
 
 
 # The split-file detectors (models/gate/<benchmark>.toml): calibrated, and held out from their test

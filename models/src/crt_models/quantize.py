@@ -1,9 +1,15 @@
 """`crt-quantize`: an fp32 CRT ONNX model -> a second, int8 model with its measured cost in PSNR.
 
 Dynamic quantisation (ONNX Runtime's ``quantize_dynamic``): weights of MatMul and Gemm stored as
-per-channel int8, activations quantised on the fly. Only MatMul/Gemm: left to its defaults on an
-opset-23 graph it also rewrites the fused ``Attention`` node into a ``QAttention`` that does not
-load. The fp32 model's metadata is carried over, and the int8 model adds:
+per-channel int8 in 7 bits (``reduce_range``), activations quantised on the fly as uint8. The 7
+bits are for CPUs without VNNI (AVX2, AVX-512 before VNNI): there ONNX Runtime multiplies uint8 by
+int8 with an instruction whose 16-bit sums saturate on full-range weights, and the twin of the
+Meta-World ViT lost up to 0.22 dB on an AVX2 machine where it lost 0.013 on the machine that made
+it; with 7-bit weights it loses at most 0.024 dB on that AVX2 machine (``models/README.md``).
+
+Only MatMul/Gemm: left to its defaults on an opset-23 graph it also rewrites the fused
+``Attention`` node into a ``QAttention`` that does not load. The fp32 model's metadata is carried
+over, and the int8 model adds:
 
 - ``crt.int8``: how it was quantised, and from which file (its sha256);
 - ``crt.int8_psnr_delta_db``: per corruption, int8 PSNR minus fp32 PSNR on the paired sets given
@@ -38,11 +44,11 @@ def quantize_int8(src: str | Path, out: str | Path, *, data: list[str] | None = 
     with tempfile.TemporaryDirectory() as scratch:
         raw = Path(scratch) / "int8.onnx"
         quantize_dynamic(str(src), str(raw), op_types_to_quantize=QUANTIZED_OPS, per_channel=True,
-                         weight_type=QuantType.QInt8)
+                         reduce_range=True, weight_type=QuantType.QInt8)
         model = onnx.load(str(raw))
         deltas = psnr_deltas(src, raw, data) if data else {}
     metadata.update({
-        "crt.int8": (f"dynamic, per-channel int8 weights of {'/'.join(QUANTIZED_OPS)}, from {src.name} "
+        "crt.int8": (f"dynamic, per-channel 7-bit int8 weights of {'/'.join(QUANTIZED_OPS)}, from {src.name} "
                      f"(sha256 {hashlib.sha256(src.read_bytes()).hexdigest()})"),
         "crt.int8_psnr_delta_db": json.dumps(deltas, sort_keys=True) if data else "not measured",
         "crt.int8_eval_data": ", ".join(data) if data else "none",
