@@ -5,14 +5,20 @@ PyTorch's vector kernels) it shows whether the policy's arithmetic depends on th
     for env in "" ONEDNN_MAX_CPU_ISA=AVX ATEN_CPU_CAPABILITY=default; do
         env $env .venv/bin/python results/libero3-chunk10-s2-numerics/policy-isa-probe.py; done
 """
-import hashlib, torch
+
+import hashlib
+
+import torch
+
 from crt_bridge.vla.pixel_mt_policy import CrtPixelMtPolicy
-p = CrtPixelMtPolicy.from_pretrained("sim-bridge/checkpoints/libero10-3task-chunk10-s2").eval()
-g = torch.Generator().manual_seed(0)
-batch = {"observation.images.agentview": torch.rand(1, 3, 128, 128, generator=g),
-         "observation.images.wrist": torch.rand(1, 3, 128, 128, generator=g),
-         "observation.state": torch.rand(1, 8, generator=g),
+
+policy = CrtPixelMtPolicy.from_pretrained("sim-bridge/checkpoints/libero10-3task-chunk10-s2").eval()
+generator = torch.Generator().manual_seed(0)
+batch = {"observation.images.agentview": torch.rand(1, 3, 128, 128, generator=generator),
+         "observation.images.wrist": torch.rand(1, 3, 128, 128, generator=generator),
+         "observation.state": torch.rand(1, 8, generator=generator),
          "task": ["put both the alphabet soup and the cream cheese box in the basket"]}
 with torch.no_grad():
-    a = p.predict_action_chunk(batch) if hasattr(p, "predict_action_chunk") else p.select_action(batch)
-print(torch.backends.cpu.get_cpu_capability(), hashlib.sha256(a.numpy().tobytes()).hexdigest()[:12], a.flatten()[:3].tolist())
+    chunk = policy.predict_action_chunk(batch)
+digest = hashlib.sha256(chunk.numpy().tobytes()).hexdigest()[:12]
+print(torch.backends.cpu.get_cpu_capability(), digest, chunk.flatten()[:3].tolist())
