@@ -9,7 +9,8 @@ collected them, and each session may start on a fresh one. What a checkpoint kee
 of every collection (``provenance/collect-*.json``, one per task): the ``crt-vla-collect``
 command, and per episode the scene, the DART noise, the steps taken and the outcome. The scripted
 experts act on the simulator's privileged state, so they replay across machines
-(``results/libero3-chunk10-s2-numerics/``), and so a collection run again is the same data.
+(``results/libero3-chunk10-s2-numerics/``): a collection run again takes the same trajectories.
+Its frames are rendered afresh, so they need not equal the first machine's to the bit.
 
 Each recorded collection runs again as one process per task (its command, with that task alone;
 a task's scenes and noise depend on the seed and the episode, not on the tasks collected beside
