@@ -89,4 +89,12 @@ def test_a_rebuild_that_replays_lists_the_datasets_and_one_that_does_not_fails(t
     elsewhere = tmp_path / "rebuilt-otherwise"
     assert main([str(checkpoint), "--out", str(elsewhere), "--collector",
                  fake_collector(other, [episode(0, 305), episode(1, 400, False)])]) == 1
-    assert "episode 1: steps 323 -> 400, success True -> False" in capsys.readouterr().err
+    printed = capsys.readouterr()
+    assert "episode 1: steps 323 -> 400, success True -> False" in printed.err
+    assert "1 of 2 episodes went otherwise than recorded" in printed.err
+    assert printed.out.strip().splitlines()[-1].endswith("libero_10__7"), "still listed, for training"
+    broken = tmp_path / "broken"
+    broken.write_text("#!/bin/sh\nexit 3\n")
+    broken.chmod(0o755)
+    assert main([str(checkpoint), "--out", str(tmp_path / "none"), "--collector", str(broken)]) == 2
+    assert "crt-vla-collect exited 3" in capsys.readouterr().err

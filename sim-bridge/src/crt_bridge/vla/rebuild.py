@@ -15,8 +15,9 @@ Its frames are rendered afresh, so they need not equal the first machine's to th
 Each recorded collection runs again as one process per task (its command, with that task alone;
 a task's scenes and noise depend on the seed and the episode, not on the tasks collected beside
 it) into ``OUT/<collection>-<task>/``, its output into ``OUT/<collection>-<task>.log``,
-``--jobs`` at a time. Then every episode is compared with the record. A difference is reported
-and the exit status is 1: the data is not the checkpoint's. ``crt-vla-collect --per-task`` skips
+``--jobs`` at a time. Then every episode is compared with the record. Each difference is
+reported and the exit status is 1: the datasets (still listed) are then this machine's replay of
+the recipe, not the checkpoint's own data. A collector that fails is exit status 2. ``crt-vla-collect --per-task`` skips
 finished tasks, so the same command resumes.
 The last lines printed are the dataset folders, in the checkpoint's training order, for
 ``crt-vla-train``.
@@ -136,26 +137,30 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rebuild: {collection.task} from {collection.record.name} -> {collection.out}", flush=True)
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         codes = list(pool.map(lambda c: collect(c, args.collector), collections))
-    failed = False
+    broken, differing, episodes = False, 0, 0
     for collection, code in zip(collections, codes, strict=True):
         if code != 0:
             print(f"rebuild: {collection.task} ({collection.record.name}): crt-vla-collect exited {code}, "
                   f"see {collection.log}", file=sys.stderr)
-            failed = True
+            broken = True
             continue
         rebuilt = json.loads((collection.dataset / "collect.json").read_text())["episode_log"]
         problems = differences(collection.episodes, rebuilt)
         for problem in problems:
             print(f"rebuild: {collection.task} ({collection.record.name}): {problem}", file=sys.stderr)
-        failed |= bool(problems)
+        differing += len(problems)
+        episodes += len(collection.episodes)
         print(f"rebuild: {collection.task} ({collection.record.name}): "
               f"{'differs from' if problems else 'the same as'} the record, {len(rebuilt)} episodes")
-    if failed:
-        return 1
+    if broken:
+        return 2
+    if differing:
+        # Still listed: the same recipe replayed here is training data, only not the checkpoint's own.
+        print(f"rebuild: {differing} of {episodes} episodes went otherwise than recorded: these datasets are "
+              "this machine's replay of the checkpoint's recipe, not the data it was trained on", file=sys.stderr)
     for dataset in training_order(args.checkpoint, collections):
         print(dataset)
-    return 0
-
+    return 1 if differing else 0
 
 if __name__ == "__main__":
     raise SystemExit(main())
