@@ -8,9 +8,10 @@ Why: the datasets a policy was trained on (hundreds of MB of frames) stay on the
 collected them, and each session may start on a fresh one. What a checkpoint keeps is the record
 of every collection (``provenance/collect-*.json``, one per task): the ``crt-vla-collect``
 command, and per episode the scene, the DART noise, the steps taken and the outcome. The scripted
-experts act on the simulator's privileged state, so they replay across machines
-(``results/libero3-chunk10-s2-numerics/``): a collection run again takes the same trajectories.
-Its frames are rendered afresh, so they need not equal the first machine's to the bit.
+experts act on the simulator's privileged state and replay on one machine. On another machine
+most episodes replay too, but not all: the simulator and controller round by the machine
+(``results/libero3-chunk10-s2-numerics/``: about one episode in ten took other steps, and a few
+had another outcome). The frames are rendered afresh.
 
 Each recorded collection runs again as one process per task (its command, with that task alone;
 a task's scenes and noise depend on the seed and the episode, not on the tasks collected beside
