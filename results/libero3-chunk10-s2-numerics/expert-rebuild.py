@@ -39,12 +39,15 @@ def compared(name: str, recorded: list[dict], rebuilt: list[dict]) -> dict:
 
 collections = [compared(c.out.name, c.episodes, episodes_in(c.log))
                for c in plan(CHECKPOINT, Path("runs/vla/rebuilt")) if c.log.exists()]
+# The rebuild's episodes only: the separate check repeats some of them.
+total = {k: sum(c[k] for c in collections) for k in ("compared", "other_steps", "other_outcome")}
+separate = None
 if len(sys.argv) > 1:
     record = json.loads((CHECKPOINT / "provenance" / "collect-s2-libero_10__7.json").read_text())
-    collections.append(compared("first twelve of collect-s2-libero_10__7 (separate check)",
-                                record["episode_log"], episodes_in(Path(sys.argv[1]))))
+    separate = compared("first twelve of collect-s2-libero_10__7", record["episode_log"],
+                        episodes_in(Path(sys.argv[1])))
 host, description = this_host()
-total = {k: sum(c[k] for c in collections) for k in ("compared", "other_steps", "other_outcome")}
 (HERE / "expert-rebuild.json").write_text(json.dumps(
-    {"host": host, "host_description": description, "total": total, "collections": collections}, indent=1) + "\n")
+    {"host": host, "host_description": description, "total": total, "collections": collections,
+     "separate_check": separate}, indent=1) + "\n")
 print(total)

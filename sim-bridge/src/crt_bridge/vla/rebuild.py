@@ -10,8 +10,8 @@ of every collection (``provenance/collect-*.json``, one per task): the ``crt-vla
 command, and per episode the scene, the DART noise, the steps taken and the outcome. The scripted
 experts act on the simulator's privileged state and replay on one machine. On another machine
 most episodes replay too, but not all: the simulator and controller round by the machine
-(``results/libero3-chunk10-s2-numerics/``: about one episode in ten took other steps, and a few
-had another outcome). The frames are rendered afresh.
+(``results/libero3-chunk10-s2-numerics/``: of the third LIBERO policy's 240 recorded episodes, 28
+took other steps on another machine, and 8 of them had another outcome). The frames are rendered afresh.
 
 Each recorded collection runs again as one process per task (its command, with that task alone;
 a task's scenes and noise depend on the seed and the episode, not on the tasks collected beside
