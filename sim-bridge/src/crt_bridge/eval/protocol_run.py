@@ -308,7 +308,8 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
     out.mkdir(parents=True, exist_ok=True)
     episode_log = EpisodeLog(out / LOG, protocol)
     conditions = protocol.conditions()
-    if all(episode_log.done(c.name, e.task, e.episode) for c in conditions for e in protocol.episodes()):
+    episodes = protocol.episodes()
+    if all(episode_log.done(c.name, e.task, e.episode) for c in conditions for e in episodes):
         # Nothing to run: start no node (they would only add their logs), rewrite the outputs.
         log.info("every episode is in %s: the outputs are rewritten, nothing runs", out / LOG)
         return write_whole_outputs(protocol, conditions, episode_log, {}, out, revision)
@@ -335,7 +336,6 @@ def run_protocol(protocol: Protocol, out: Path, *, zenoh_port: int, bin_dir: str
         if not frames.wait_for_subscriber(30):
             raise EvalError("nobody subscribes robot/cam/raw (corrupt-node?)")
         bridge_config = BridgeConfig(action_timeout_s=action_timeout_s, max_steps=protocol.max_steps)
-        episodes = protocol.episodes()
         for condition, helping in work:
             if all(episode_log.done(condition.name, e.task, e.episode) for e in episodes):
                 continue  # as the log was last read; _run_condition claims what is still free
