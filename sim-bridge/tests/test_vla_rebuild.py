@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from crt_bridge.vla.rebuild import differences, main, one_task_argv, plan, training_order
+from crt_bridge.vla.rebuild import differences, episodes_differing, main, one_task_argv, plan, training_order
 
 CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "libero10-3task-chunk10-s2"
 
@@ -48,6 +48,8 @@ def test_an_episode_that_went_otherwise_is_a_difference():
     assert differences(recorded, [dict(e, rollout_s=9.0) for e in recorded]) == []  # timing is not the data
     assert differences(recorded, [recorded[0], episode(1, 324), recorded[2]]) == ["episode 1: steps 323 -> 324"]
     assert differences(recorded, recorded[:2]) == ["2 episodes where the record has 3"]
+    assert episodes_differing(recorded, recorded) == 0
+    assert episodes_differing(recorded, [recorded[0], episode(1, 324)]) == 2  # one went otherwise, one is missing
 
 
 def fake_checkpoint(tmp_path: Path, episodes: list[dict]) -> Path:

@@ -34,7 +34,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from crt_bridge.vla.dataset import task_root
+from crt_bridge.vla.dataset import collection_records, task_root
 
 # What makes an episode the same episode: where it started, how it was perturbed, how it went.
 EPISODE_FIELDS = ("task", "scene", "sigma", "steps", "success")
@@ -48,6 +48,7 @@ class Collection:
     task: str
     argv: list[str]  # crt-vla-collect's arguments, the output folder first
     episodes: list[dict]  # the record's episode log
+    recorded_out: Path  # where the recorded collection wrote (how training.json names its data)
 
     @property
     def out(self) -> Path:
@@ -87,7 +88,7 @@ def plan(checkpoint: Path, out: Path) -> list[Collection]:
         task = entry["task"]
         folder = out / f"{Path(record['argv'][0]).name}-{task.replace('/', '__')}"
         collections.append(Collection(path, task, one_task_argv(record["argv"], task, folder),
-                                      record["episode_log"]))
+                                      record["episode_log"], Path(record["argv"][0])))
     return collections
 
 
@@ -104,16 +105,20 @@ def differences(recorded: list[dict], rebuilt: list[dict]) -> list[str]:
     return problems
 
 
+def episodes_differing(recorded: list[dict], rebuilt: list[dict]) -> int:
+    """How many episodes went otherwise: those that differ, and those one log has and the other lacks."""
+    paired = sum(any(old.get(f) != new.get(f) for f in EPISODE_FIELDS)
+                 for old, new in zip(recorded, rebuilt, strict=False))
+    return paired + abs(len(recorded) - len(rebuilt))
+
+
 def training_order(checkpoint: Path, collections: list[Collection]) -> list[Path]:
     """The rebuilt datasets in the order the checkpoint's training read its datasets (its
     ``training.json`` names them by the machine's absolute paths: matched on collection, ``tasks``
     and task folder)."""
     training = json.loads((checkpoint / "provenance" / "training.json").read_text())
     sources = training.get("settings", {}).get("data", [])
-    by_source = {}
-    for collection in collections:
-        recorded = Path(json.loads(collection.record.read_text())["argv"][0])
-        by_source[task_root(recorded, collection.task).parts[-3:]] = collection.dataset
+    by_source = {task_root(c.recorded_out, c.task).parts[-3:]: c.dataset for c in collections}
     ordered = [by_source[Path(s).parts[-3:]] for s in sources if Path(s).parts[-3:] in by_source]
     if len(ordered) != len(collections):
         raise ValueError(f"{checkpoint}: training.json's data ({sources}) is not its recorded collections")
@@ -145,11 +150,17 @@ def main(argv: list[str] | None = None) -> int:
                   f"see {collection.log}", file=sys.stderr)
             broken = True
             continue
-        rebuilt = json.loads((collection.dataset / "collect.json").read_text())["episode_log"]
+        (written,) = collection_records([collection.dataset])
+        if written is None:
+            print(f"rebuild: {collection.task} ({collection.record.name}): the collector wrote no record in "
+                  f"{collection.dataset}, see {collection.log}", file=sys.stderr)
+            broken = True
+            continue
+        rebuilt = written["episode_log"]
         problems = differences(collection.episodes, rebuilt)
         for problem in problems:
             print(f"rebuild: {collection.task} ({collection.record.name}): {problem}", file=sys.stderr)
-        differing += len(problems)
+        differing += episodes_differing(collection.episodes, rebuilt)
         episodes += len(collection.episodes)
         print(f"rebuild: {collection.task} ({collection.record.name}): "
               f"{'differs from' if problems else 'the same as'} the record, {len(rebuilt)} episodes")
@@ -162,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     for dataset in training_order(args.checkpoint, collections):
         print(dataset)
     return 1 if differing else 0
+
 
 if __name__ == "__main__":
     raise SystemExit(main())
