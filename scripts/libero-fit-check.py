@@ -1,0 +1,72 @@
+#!/usr/bin/env python
+"""Does a LIBERO policy succeed on the scenes it was trained on? (issue #16's diagnostic)
+
+A policy that fails its held-out init states may not have learned the task at all (fitting), or
+may have learned its 30 training scenes and not what they share (generalisation). The two want
+different levers: more epochs or capacity, or more scenes. This runs the policy in process (no
+bus, the frames exactly as the bridge publishes them, the same ``Actor`` crt-vla acts with) on a
+task's training scenes, the first ``--episodes`` of ``libero_scene("train", SEED, e)``, the very
+scenes its collector started from, clean, at LIBERO's 520-step cap, and prints one JSON line per
+episode. It is not a protocol: training scenes are not evaluation scenes, and nothing here is
+selected on.
+
+    scripts/libero-fit-check.py POLICY_DIR --task libero_10/7 --seed 0 --episodes 5 > out.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from crt_bridge.sim import make_simulator
+from crt_bridge.sim.seeds import libero_scene
+from crt_bridge.vla.policy import Actor, load_policy
+
+
+def save_frame(path: Path, image) -> None:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(image).resize((256, 256)).save(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("policy", type=Path)
+    p.add_argument("--task", required=True, help="libero_10/<index>")
+    p.add_argument("--seed", type=int, default=0, help="the collection's training seed")
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--first", type=int, default=0, help="the first episode index of the collection")
+    p.add_argument("--max-steps", type=int, default=520)
+    p.add_argument("--frames", type=Path, help="save each episode's agentview every --every steps here (PNG)")
+    p.add_argument("--every", type=int, default=40)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    actor = Actor(load_policy(str(args.policy)))
+    sim = make_simulator(args.task, seed=args.seed, width=128, height=128, cameras=["agentview", "wrist"],
+                         render_quality="fast")
+    for episode in range(args.first, args.first + args.episodes):
+        scene = libero_scene("train", args.seed, episode)
+        started = time.monotonic()
+        obs = sim.reset(episode, scene=scene)
+        actor.reset()
+        steps = 0
+        while not (obs.success or obs.truncated) and steps < args.max_steps:
+            if args.frames and steps % args.every == 0:
+                save_frame(args.frames / f"{args.task.replace('/', '-')}-s{args.seed}-e{episode}-{steps:03d}.png",
+                           obs.images["agentview"])
+            obs = sim.step(actor.action(args.task, sim.instruction, obs.images, obs.state))
+            steps += 1
+        print(json.dumps({"task": args.task, "seed": args.seed, "episode": episode, "scene": list(scene),
+                          "success": bool(obs.success), "steps": steps,
+                          "wall_s": round(time.monotonic() - started, 1)}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
