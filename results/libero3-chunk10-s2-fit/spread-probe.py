@@ -1,0 +1,23 @@
+"""Physics-only: the task-7 expert's success on training scenes under DART noise, per basket spread."""
+import json, sys, time
+import numpy as np
+from crt_bridge.sim import make_simulator
+from crt_bridge.sim import libero_expert as le
+from crt_bridge.vla.collect import RECIPES, rollout
+
+spread = tuple(float(v) for v in sys.argv[1].split(","))
+task = sys.argv[2] if len(sys.argv) > 2 else "libero_10/7"
+base = le.PLACES["basket/contain_region"]
+le.PLACES["basket/contain_region"] = le.Place(height=base.height, fingertips_over=base.fingertips_over, spread=spread)
+recipe = RECIPES["libero_10"]
+act = recipe.make_expert()
+sim = make_simulator(task, seed=0, width=128, height=128, cameras=[], privileged_state=True)
+noise = [0.0, 0.1, 0.2]
+for episode in range(30):
+    scene = recipe.scene_of(0, episode)
+    rng = np.random.default_rng([*scene, 7])
+    t = time.monotonic()
+    done = rollout(sim, act, episode=episode, sigma=noise[episode % 3], rng=rng, max_steps=520,
+                   noisy_dims=recipe.noisy_dims, scene=scene)
+    print(json.dumps({"spread": spread, "task": task, "episode": episode, "sigma": noise[episode % 3],
+                      "success": done.success, "steps": done.steps, "wall_s": round(time.monotonic() - t, 1)}), flush=True)
