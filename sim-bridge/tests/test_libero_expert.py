@@ -57,3 +57,44 @@ def test_an_expert_episode_succeeds_across_the_bus(gl, port, spawn, tmp_path, co
     assert (line["goals_met"], line["goals"]) == (1, 1)
     assert line["timeouts"] == 0 and line["stale_actions"] == 0
     expert.kill()
+
+
+def _hand_off_the_release_point_when_lowering(line_up: float | None) -> float:
+    """Task 7 from init state 0: how far (xy, m) the hand is from where it lets the alphabet soup go
+    at the step the expert starts to lower the can into the basket."""
+    from dataclasses import replace
+
+    from crt_bridge.sim import libero_expert
+    from crt_bridge.sim.libero import LiberoSim
+    from crt_bridge.sim.libero_scene import layout_for
+
+    key = "basket/contain_region"
+    rule = replace(libero_expert.PLACES[key], line_up=line_up)
+    saved = libero_expert.PLACES[key]
+    libero_expert.PLACES[key] = rule
+    sim = LiberoSim("7", seed=0, cameras=[], privileged_state=True)
+    try:
+        expert = libero_expert.Expert(layout_for("libero_10/7"))
+        obs = sim.reset(0)
+        for _ in range(libero_expert.MAX_STEPS):
+            obs = sim.step(expert.act(obs.state))
+            if expert.phase.startswith("place alphabet_soup"):
+                break
+        else:
+            raise AssertionError(f"the expert never lowered the can; it ended in {expert.phase!r}")
+        # The first of the two objects sharing the basket: half a spread before the centre.
+        shift = -0.5 * np.asarray(rule.spread)
+        goal = libero_expert.place_point(expert, "alphabet_soup_1", "basket_1_contain_region", rule)[:2] + shift
+        return float(np.linalg.norm(expert.scene.eef_pos[:2] - goal))
+    finally:
+        libero_expert.PLACES[key] = saved
+        sim.close()
+
+
+def test_a_drop_lowers_only_once_the_hand_is_lined_up_as_near_as_the_rule_asks(gl):
+    """``Place.line_up``: the default lets the hand start down 1.5 cm off (here it does, by more
+    than 5 mm); a rule asking for 5 mm holds it until it is that near."""
+    default = _hand_off_the_release_point_when_lowering(None)
+    tight = _hand_off_the_release_point_when_lowering(0.005)
+    assert 0.005 < default <= 0.015 + 1e-3
+    assert tight <= 0.005 + 1e-3

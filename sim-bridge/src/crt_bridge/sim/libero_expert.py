@@ -180,6 +180,9 @@ class Place:
     # Where the object goes from the target's origin, in the frame of the target's owner (the
     # fixture a region belongs to; a region's own frame may be flipped), m.
     offset: tuple[float, float] = (0.0, 0.0)
+    # "drop" and "lower": how near (m) the hand must be over the release point before the object
+    # goes down. None: 1.5 cm for a drop, 3 mm for a compartment or a drawer.
+    line_up: float | None = None
 
 
 PLACES = {
@@ -537,7 +540,7 @@ def pick_and_place(expert: Expert, obj: str, target: str, slot: tuple[int, int] 
         yield from expert.move_to(goal, yaw=yaw, tol=0.01, max_steps=80, speed=0.4)
     else:
         # Into a compartment or a drawer the object must be lined up closely before it goes down.
-        tol = 0.015 if rule.mode == "drop" else 0.003
+        tol = rule.line_up if rule.line_up is not None else 0.015 if rule.mode == "drop" else 0.003
         yield from expert.move_to(lambda s: np.array([*goal(s)[:2], cruise(s)]), yaw=yaw, tol=tol, max_steps=120)
         expert.phase = f"place {obj} -> {target}"
         # On the way down the yaw keeps being corrected (a book fits its compartment with 2 mm to
