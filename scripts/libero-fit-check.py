@@ -5,10 +5,10 @@ A policy that fails its held-out init states may not have learned the task at al
 may have learned its 30 training scenes and not what they share (generalisation). The two want
 different levers: more epochs or capacity, or more scenes. This runs the policy in process (no
 bus, the frames exactly as the bridge publishes them, the same ``Actor`` crt-vla acts with) on a
-task's training scenes, the first ``--episodes`` of ``libero_scene("train", SEED, e)``, the very
-scenes its collector started from, clean, at LIBERO's 520-step cap, and prints one JSON line per
-episode. It is not a protocol: training scenes are not evaluation scenes, and nothing here is
-selected on.
+task's training scenes: the first ``--episodes`` of the collector's own scene rule, with its
+cameras, render and 520-step cap (``crt_bridge.vla.collect.RECIPES["libero_10"]``), clean. It
+prints one JSON line per episode. It is not a protocol: training scenes are not evaluation
+scenes, and nothing here is selected on.
 
     scripts/libero-fit-check.py POLICY_DIR --task libero_10/7 --seed 0 --episodes 5 > out.jsonl
 """
@@ -24,8 +24,10 @@ from pathlib import Path
 import torch
 
 from crt_bridge.sim import make_simulator
-from crt_bridge.sim.seeds import libero_scene
+from crt_bridge.vla.collect import RECIPES
 from crt_bridge.vla.policy import Actor, load_policy
+
+RECIPE = RECIPES["libero_10"]
 
 
 def save_frame(path: Path, image) -> None:
@@ -42,16 +44,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="the collection's training seed")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--first", type=int, default=0, help="the first episode index of the collection")
-    p.add_argument("--max-steps", type=int, default=520)
+    p.add_argument("--max-steps", type=int, default=RECIPE.max_steps)
     p.add_argument("--frames", type=Path, help="save each episode's agentview every --every steps here (PNG)")
     p.add_argument("--every", type=int, default=40)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     actor = Actor(load_policy(str(args.policy)))
-    sim = make_simulator(args.task, seed=args.seed, width=128, height=128, cameras=["agentview", "wrist"],
-                         render_quality="fast")
+    sim = make_simulator(args.task, seed=args.seed, width=128, height=128, cameras=list(RECIPE.cameras),
+                         render_quality=RECIPE.simulator_options["render_quality"])
     for episode in range(args.first, args.first + args.episodes):
-        scene = libero_scene("train", args.seed, episode)
+        scene = RECIPE.scene_of(args.seed, episode)
         started = time.monotonic()
         obs = sim.reset(episode, scene=scene)
         actor.reset()

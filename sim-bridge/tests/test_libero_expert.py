@@ -59,7 +59,7 @@ def test_an_expert_episode_succeeds_across_the_bus(gl, port, spawn, tmp_path, co
     expert.kill()
 
 
-def _hand_off_the_release_point_when_lowering(line_up: float | None) -> float:
+def _hand_off_the_release_point_when_lowering(monkeypatch, line_up: float | None) -> float:
     """Task 7 from init state 0: how far (xy, m) the hand is from where it lets the alphabet soup go
     at the step the expert starts to lower the can into the basket."""
     from dataclasses import replace
@@ -70,8 +70,7 @@ def _hand_off_the_release_point_when_lowering(line_up: float | None) -> float:
 
     key = "basket/contain_region"
     rule = replace(libero_expert.PLACES[key], line_up=line_up)
-    saved = libero_expert.PLACES[key]
-    libero_expert.PLACES[key] = rule
+    monkeypatch.setitem(libero_expert.PLACES, key, rule)
     sim = LiberoSim("7", seed=0, cameras=[], privileged_state=True)
     try:
         expert = libero_expert.Expert(layout_for("libero_10/7"))
@@ -87,14 +86,13 @@ def _hand_off_the_release_point_when_lowering(line_up: float | None) -> float:
         goal = libero_expert.place_point(expert, "alphabet_soup_1", "basket_1_contain_region", rule)[:2] + shift
         return float(np.linalg.norm(expert.scene.eef_pos[:2] - goal))
     finally:
-        libero_expert.PLACES[key] = saved
         sim.close()
 
 
-def test_a_drop_lowers_only_once_the_hand_is_lined_up_as_near_as_the_rule_asks(gl):
+def test_a_drop_lowers_only_once_the_hand_is_lined_up_as_near_as_the_rule_asks(gl, monkeypatch):
     """``Place.line_up``: the default lets the hand start down 1.5 cm off (here it does, by more
     than 5 mm); a rule asking for 5 mm holds it until it is that near."""
-    default = _hand_off_the_release_point_when_lowering(None)
-    tight = _hand_off_the_release_point_when_lowering(0.005)
+    default = _hand_off_the_release_point_when_lowering(monkeypatch, None)
+    tight = _hand_off_the_release_point_when_lowering(monkeypatch, 0.005)
     assert 0.005 < default <= 0.015 + 1e-3
     assert tight <= 0.005 + 1e-3
