@@ -11,6 +11,11 @@ prints one JSON line per episode. It is not a protocol: training scenes are not 
 scenes, and nothing here is selected on.
 
     scripts/libero-fit-check.py POLICY_DIR --task libero_10/7 --seed 0 --episodes 5 > out.jsonl
+
+``--trace FILE`` says where things went: every ``--every`` steps, one JSON line with the hand and,
+for each object the goal places, its box and the box of the region it goes into. The simulator
+then reads its privileged scene as well; the policy still sees only the 9 proprio floats
+(``proprio_state`` drops the rest).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from pathlib import Path
 import torch
 
 from crt_bridge.sim import make_simulator
+from crt_bridge.sim.libero_scene import layout_for
 from crt_bridge.vla.collect import RECIPES
 from crt_bridge.vla.policy import Actor, load_policy
 
@@ -37,6 +43,19 @@ def save_frame(path: Path, image) -> None:
     Image.fromarray(image).resize((256, 256)).save(path)
 
 
+def trace_line(layout, state, episode: int, step: int, action) -> dict:
+    """Where the hand and the goal's objects are, against the regions they go into (m, world), and
+    the action the policy played last (None before the first)."""
+    scene = layout.parse(state)
+    box = lambda name: [[round(float(v), 4) for v in scene.entities[name].lo],  # noqa: E731
+                        [round(float(v), 4) for v in scene.entities[name].hi]]
+    placed = {obj: {"box": box(obj), "target": target, "target_box": box(target)}
+              for kind, obj, target in (tuple(p) for p in layout.goal) if kind.lower() in ("in", "on")}
+    return {"episode": episode, "step": step, "eef": [round(float(v), 4) for v in scene.eef_pos],
+            "opening": round(float(scene.gripper[0] - scene.gripper[1]), 4), "objects": placed,
+            "action": None if action is None else [round(float(v), 3) for v in action]}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("policy", type=Path)
@@ -47,26 +66,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=RECIPE.max_steps)
     p.add_argument("--frames", type=Path, help="save each episode's agentview every --every steps here (PNG)")
     p.add_argument("--every", type=int, default=40)
+    p.add_argument("--trace", type=Path, help="append where the hand and the goal's objects are, every --every steps")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     actor = Actor(load_policy(str(args.policy)))
     sim = make_simulator(args.task, seed=args.seed, width=128, height=128, cameras=list(RECIPE.cameras),
-                         render_quality=RECIPE.simulator_options["render_quality"])
+                         render_quality=RECIPE.simulator_options["render_quality"],
+                         privileged_state=args.trace is not None)
+    layout = layout_for(args.task) if args.trace else None
+    trace = open(args.trace, "a") if args.trace else None  # noqa: SIM115
     for episode in range(args.first, args.first + args.episodes):
         scene = RECIPE.scene_of(args.seed, episode)
         started = time.monotonic()
         obs = sim.reset(episode, scene=scene)
         actor.reset()
         steps = 0
+        action = None
         while not (obs.success or obs.truncated) and steps < args.max_steps:
             if args.frames and steps % args.every == 0:
                 save_frame(args.frames / f"{args.task.replace('/', '-')}-s{args.seed}-e{episode}-{steps:03d}.png",
                            obs.images["agentview"])
-            obs = sim.step(actor.action(args.task, sim.instruction, obs.images, obs.state))
+            if trace and steps % args.every == 0:
+                print(json.dumps(trace_line(layout, obs.state, episode, steps, action)), file=trace, flush=True)
+            action = actor.action(args.task, sim.instruction, obs.images, obs.state)
+            obs = sim.step(action)
             steps += 1
         print(json.dumps({"task": args.task, "seed": args.seed, "episode": episode, "scene": list(scene),
                           "success": bool(obs.success), "steps": steps,
                           "wall_s": round(time.monotonic() - started, 1)}), flush=True)
+        if trace:
+            print(json.dumps(trace_line(layout, obs.state, episode, steps, action)), file=trace, flush=True)
+    if trace:
+        trace.close()
     return 0
 
 

@@ -1,5 +1,5 @@
 """scripts/libero-fit-check.py: the shipped LIBERO policy in process on its own training scenes,
-one JSON line per episode, the step cap kept, the frames saved where asked."""
+one JSON line per episode, the step cap kept, the frames saved and the trace written where asked."""
 
 import json
 import subprocess
@@ -14,7 +14,7 @@ def test_fit_check_runs_the_policy_on_a_training_scene_to_the_cap(tmp_path):
     result = subprocess.run(
         [sys.executable, str(REPO / "scripts" / "libero-fit-check.py"), str(CHECKPOINT), "--task", "libero_10/5",
          "--seed", "1", "--first", "2", "--episodes", "1", "--max-steps", "4", "--frames", str(tmp_path),
-         "--every", "2"],
+         "--every", "2", "--trace", str(tmp_path / "trace.jsonl")],
         capture_output=True, text=True, timeout=300,
     )
     assert result.returncode == 0, result.stderr[-3000:]
@@ -23,3 +23,14 @@ def test_fit_check_runs_the_policy_on_a_training_scene_to_the_cap(tmp_path):
     assert line["scene"] == [1, 2] and line["episode"] == 2
     assert line["steps"] == 4 and line["success"] is False
     assert sorted(p.name for p in tmp_path.glob("*.png")) == ["libero_10-5-s1-e2-000.png", "libero_10-5-s1-e2-002.png"]
+    # The trace: every 2 steps and at the end, the hand, the book against the caddy's compartment,
+    # and the action played last (none before the first).
+    trace = [json.loads(row) for row in (tmp_path / "trace.jsonl").read_text().splitlines()]
+    assert [row["step"] for row in trace] == [0, 2, 4] and {row["episode"] for row in trace} == {2}
+    assert trace[0]["action"] is None and all(len(row["action"]) == 7 for row in trace[1:])
+    (book,) = trace[-1]["objects"].items()
+    assert book[0] == "black_book_1" and book[1]["target"] == "desk_caddy_1_back_contain_region"
+    (lo, hi), (target_lo, target_hi) = book[1]["box"], book[1]["target_box"]
+    assert all(a < b for a, b in zip(lo, hi, strict=True))
+    assert all(a < b for a, b in zip(target_lo, target_hi, strict=True))
+    assert len(trace[-1]["eef"]) == 3 and trace[-1]["opening"] > 0

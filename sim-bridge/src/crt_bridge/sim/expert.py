@@ -77,6 +77,13 @@ class LiberoExperts:
             self._episode = (task, episode)
         return self._expert.act(state)
 
+    def waiting(self, task: str, state, episode: int, step: int) -> np.ndarray:
+        """The action of the frame's expert while it waits (:meth:`Expert.waiting`): its skill does
+        not advance. Only for an episode :meth:`action` has begun."""
+        if self._expert is None or self._episode != (task, episode):
+            raise ValueError(f"no expert has begun episode {episode} of {task!r}: nothing to wait on")
+        return self._expert.waiting(state)
+
 
 class Experts:
     """Dispatches a frame to its benchmark's expert; each is made on its first frame."""

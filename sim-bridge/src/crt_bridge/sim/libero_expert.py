@@ -243,6 +243,14 @@ class Expert:
         while True:
             yield self.hold()
 
+    def waiting(self, state) -> np.ndarray:
+        """The action for a frame while the expert waits, its skill not advanced: the hand held where
+        the skill aims, the gripper as last commanded. A collector that holds the gripper command
+        back (``crt-vla-collect --gripper-lag``) labels the held frames with this; stepping the
+        skill instead would count them as its own (a grip ends when the fingers stop)."""
+        self.scene = self.layout.parse(state)
+        return self.hold()
+
     # -- the controller ------------------------------------------------------------------------
     def toward(self, target, *, yaw: float | None = None, gripper: float | None = None,
                gain: float = 10.0, speed: float = 1.0, tilt: np.ndarray | None = None) -> np.ndarray:  # fmt: skip

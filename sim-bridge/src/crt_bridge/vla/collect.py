@@ -14,6 +14,14 @@ command stays clean (the expert's +-1: a noisy one would only open or close it b
 goes through the same simulators as ``crt-sim``, so the pixels are the ones the bus carries (LIBERO
 in its ``fast`` render quality, the one new LIBERO data is recorded with).
 
+Gripper lag (``--gripper-lag K``, LIBERO): the same idea for the gripper. When the expert's command
+flips (close at a grasp, open at a release), the executed command keeps its old value for a number
+of steps drawn from 0..K, while the labels say the new one and the expert waits (its skill is not
+stepped, :meth:`~crt_bridge.sim.libero_expert.Expert.waiting`). The data then shows the hand at the
+release point, fingers still shut, labelled "open", for several frames where the expert alone gives
+one; a policy that reaches that state late or slightly off has its answer there. Recorded per
+episode (``gripper_lags``) and in the collection's settings; 0, the default, changes nothing.
+
 What differs per benchmark is one :class:`Recipe` (:data:`RECIPES`) and the dataset's declaration
 (:data:`crt_bridge.vla.dataset.SPECS`); one run collects one benchmark. Two output formats, one
 rollout (:func:`rollout`):
@@ -72,6 +80,16 @@ WHO = "crt-vla-collect"
 ExpertAction = Callable[[str, np.ndarray, int, int], np.ndarray]
 
 
+@dataclass(frozen=True)
+class Labels:
+    """A scripted expert as the collector asks it for labels."""
+
+    action: ExpertAction  # the label of a frame; the expert's skill advances
+    # The label of a frame while the expert waits (--gripper-lag holds its gripper command back):
+    # its skill does not advance. None: this benchmark's expert cannot wait.
+    waiting: ExpertAction | None = None
+
+
 @dataclass
 class Episode:
     """One expert episode as the policy sees it: per step the cameras' images, the proprioceptive
@@ -85,6 +103,7 @@ class Episode:
     states: list[np.ndarray] = field(default_factory=list)
     actions: list[np.ndarray] = field(default_factory=list)
     success: bool = False
+    gripper_lags: list[int] = field(default_factory=list)  # --gripper-lag's draws, one per flip
 
     @property
     def steps(self) -> int:
@@ -100,19 +119,35 @@ def with_noise(label: np.ndarray, sigma: float, rng: np.random.Generator, noisy_
     return executed
 
 
-def rollout(sim, act: ExpertAction, *, episode: int, sigma: float, rng: np.random.Generator, max_steps: int,
-            noisy_dims: int, scene: tuple[int, int] | None = None) -> Episode:
+def rollout(sim, expert: Labels, *, episode: int, sigma: float, rng: np.random.Generator, max_steps: int,
+            noisy_dims: int, scene: tuple[int, int] | None = None, gripper_lag: int = 0,
+            lag_rng: np.random.Generator | None = None) -> Episode:
     """Runs the scripted expert for one episode; the executed action gets N(0, sigma) noise on its
-    first ``noisy_dims`` floats."""
+    first ``noisy_dims`` floats and, with ``gripper_lag``, its gripper command (the last float) held
+    back after each flip for a number of steps drawn from ``lag_rng`` (see the module's docstring)."""
+    if gripper_lag and (expert.waiting is None or lag_rng is None):
+        raise ValueError("a gripper lag needs an expert that can wait and a generator for the lags")
     out = Episode(sim.task, sim.instruction, sigma, scene, images={camera: [] for camera in sim.cameras})
     obs = sim.reset(episode, scene)
+    held = 0  # steps the executed gripper command still keeps its old value
+    commanded = executed_gripper = None  # the expert's last gripper command, and the one executed last
     for step in range(max_steps):
-        label = np.clip(act(sim.task, obs.state, episode, step), -1.0, 1.0).astype(np.float32)
+        ask = expert.waiting if held else expert.action
+        label = np.clip(ask(sim.task, obs.state, episode, step), -1.0, 1.0).astype(np.float32)
+        if gripper_lag and commanded is not None and np.sign(label[-1]) != np.sign(commanded):
+            held = int(lag_rng.integers(0, gripper_lag + 1))
+            out.gripper_lags.append(held)
+        commanded = label[-1]
         for camera in sim.cameras:
             out.images[camera].append(np.ascontiguousarray(policy_view(sim.task, obs.images[camera])))
         out.states.append(proprio_state(sim.task, obs.state))
         out.actions.append(label)
-        obs = sim.step(np.clip(with_noise(label, sigma, rng, noisy_dims), -1.0, 1.0))
+        executed = np.clip(with_noise(label, sigma, rng, noisy_dims), -1.0, 1.0)
+        if held:
+            executed[-1] = executed_gripper
+            held -= 1
+        executed_gripper = executed[-1]
+        obs = sim.step(executed)
         if obs.success or obs.truncated:
             break
     out.success = bool(obs.success)
@@ -144,18 +179,19 @@ def scene_seeds(seed: int, episodes: int, scenes: Callable[[int, int], tuple[int
     return sorted({scenes(seed, episode)[0] for episode in range(episodes)})
 
 
-def metaworld_expert() -> ExpertAction:
+def metaworld_expert() -> Labels:
     from crt_bridge.sim.expert import MetaWorldExpert
 
     expert = MetaWorldExpert()
     # Meta-World's expert is a function of the observation alone.
-    return lambda task, state, episode, step: expert.action(task, state)
+    return Labels(lambda task, state, episode, step: expert.action(task, state))
 
 
-def libero_expert() -> ExpertAction:
+def libero_expert() -> Labels:
     from crt_bridge.sim.expert import LiberoExperts
 
-    return LiberoExperts().action  # one expert per (task, episode): it knows the skill it is in
+    experts = LiberoExperts()  # one expert per (task, episode): it knows the skill it is in
+    return Labels(experts.action, experts.waiting)
 
 
 @dataclass(frozen=True)
@@ -166,7 +202,7 @@ class Recipe:
     max_steps: int  # --max-steps's default
     repo_id: str  # --repo-id's default
     noisy_dims: int  # the executed action's floats that get DART noise
-    make_expert: Callable[[], ExpertAction]
+    make_expert: Callable[[], Labels]
     scene_of: Callable[[int, int], tuple[int, int]]
     refuse_test_scene: Callable[[tuple[int, int], str], None]
     simulator_options: dict = field(default_factory=dict)  # make_simulator's benchmark-specific keywords
@@ -186,13 +222,13 @@ def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str,
                  max_steps: int) -> tuple[dict[str, np.ndarray], dict]:
     """``--format npz``: one Meta-World task's episodes as stacked arrays (every episode, failed ones too)."""
     recipe = RECIPES["metaworld"]
-    act = recipe.make_expert()
+    expert = recipe.make_expert()
     sim = make_simulator(task, seed=seed, width=size, height=size, cameras=[camera])
     rng = np.random.default_rng([seed, 7])
     images, states, actions, episode_ids = [], [], [], []
     successes = 0
     for episode in range(episodes):
-        done = rollout(sim, act, episode=episode, sigma=noise[episode % len(noise)], rng=rng, max_steps=max_steps,
+        done = rollout(sim, expert, episode=episode, sigma=noise[episode % len(noise)], rng=rng, max_steps=max_steps,
                        noisy_dims=recipe.noisy_dims)
         images += done.images[camera]
         states += done.states
@@ -210,18 +246,20 @@ def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str,
 
 
 def task_episodes(task: str, recipe: Recipe, *, episodes: int, seed: int, size: int, cameras: list[str],
-                  noise: list[float], max_steps: int, simulator_options: dict):
+                  noise: list[float], max_steps: int, simulator_options: dict, gripper_lag: int = 0):
     """``--format lerobot``: yields one task's expert episodes, each on its own scene, each with its
-    own noise generator (seeded by the scene), so an episode does not depend on the ones before.
+    own noise generators (seeded by the scene: the arm's, and the gripper lags' apart, so that a lag
+    leaves the arm's draws as they were), so an episode does not depend on the ones before.
     ``simulator_options``: the recipe's, with this collection's settings (the camera placement)."""
-    act = recipe.make_expert()
+    expert = recipe.make_expert()
     sim = make_simulator(task, seed=seed, width=size, height=size, cameras=cameras, **simulator_options)
     try:
         for episode in range(episodes):
             scene = recipe.scene_of(seed, episode)
             rng = np.random.default_rng([*scene, 7])
-            yield rollout(sim, act, episode=episode, sigma=noise[episode % len(noise)], rng=rng,
-                          max_steps=max_steps, noisy_dims=recipe.noisy_dims, scene=scene)
+            yield rollout(sim, expert, episode=episode, sigma=noise[episode % len(noise)], rng=rng,
+                          max_steps=max_steps, noisy_dims=recipe.noisy_dims, scene=scene, gripper_lag=gripper_lag,
+                          lag_rng=np.random.default_rng([*scene, 11]))
     finally:
         sim.close()
 
@@ -244,6 +282,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3],
                    help="per-episode std of the executed-action noise, cycled (LIBERO: the arm's 6 floats)")
     p.add_argument("--max-steps", type=int, help="per episode; default 200 (Meta-World) or 520 (LIBERO)")
+    p.add_argument("--gripper-lag", type=int, default=0, metavar="K",
+                   help="LIBERO: after each flip of the expert's gripper command the executed one keeps its old "
+                   "value for 0..K steps (drawn per flip), the labels the new one (default 0: none)")
     p.add_argument("--camera-placement", choices=sorted(CAMERA_PLACEMENTS),
                    help="lerobot, Meta-World: the XML's camera poses (default) or LeRobot's corner2, nearer the table "
                    "(crt_bridge.sim.camera_placements); recorded in collect.json")
@@ -274,6 +315,10 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--per-task is --format lerobot's")
         if args.camera_placement is not None and (args.format != "lerobot" or benchmark != "metaworld"):
             raise ValueError("--camera-placement is for Meta-World's --format lerobot collections")
+        if args.gripper_lag < 0:
+            raise ValueError(f"--gripper-lag is a number of steps, 0 or more; got {args.gripper_lag}")
+        if args.gripper_lag and (args.format != "lerobot" or benchmark != "libero_10"):
+            raise ValueError("--gripper-lag is for LIBERO's --format lerobot collections (its expert can wait)")
         recipe = RECIPES[benchmark]
         if args.format == "lerobot":
             refuse_test_scenes(recipe, args.seed, args.episodes)
@@ -329,6 +374,8 @@ def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, came
                 "cameras": cameras, "noise": args.noise, "max_steps": max_steps,
                 "episodes_per_task": args.episodes, "keep_failed": args.keep_failed, "argv": argv}
     settings |= renderer_settings(recipe)
+    if args.gripper_lag:  # absent at 0, so the collections made before the option still resume
+        settings["gripper_lag"] = args.gripper_lag
     options = dict(recipe.simulator_options)
     if benchmark == "metaworld":
         # Recorded, so that resuming under another view is refused rather than mixed in.
@@ -336,7 +383,8 @@ def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, came
 
     def episodes_of(task: str):
         return task_episodes(task, recipe, episodes=args.episodes, seed=args.seed, size=args.size, cameras=cameras,
-                             noise=args.noise, max_steps=max_steps, simulator_options=options)
+                             noise=args.noise, max_steps=max_steps, simulator_options=options,
+                             gripper_lag=args.gripper_lag)
 
     common = {"repo_id": repo_id, "cameras": cameras, "size": args.size, "benchmark": benchmark,
               "keep_failed": args.keep_failed, "progress": print}

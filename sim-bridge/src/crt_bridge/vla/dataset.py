@@ -190,6 +190,8 @@ def write_lerobot(root: Path, episodes: Iterable[Episode], *, repo_id: str, came
                       "sigma": episode.sigma, "steps": episode.steps, "success": episode.success,
                       "episode_index": dataset.meta.total_episodes if kept else None,
                       "rollout_s": round(rolled_out - last, 2)}
+            if episode.gripper_lags:
+                record["gripper_lags"] = episode.gripper_lags
             if kept:
                 for step in range(episode.steps):
                     frame = {f"{IMAGE_PREFIX}{camera}": episode.images[camera][step] for camera in cameras}
