@@ -134,7 +134,8 @@ def test_the_committed_one_camera_checkpoints_load_weight_for_weight():
         policy.load_state_dict(load_file(str(root / "model.safetensors")), strict=True)  # raises on a mismatch
 
 
-@pytest.mark.parametrize("name", ["libero10-3task", "libero10-3task-chunk10", "libero10-3task-chunk10-s2"])
+@pytest.mark.parametrize("name", ["libero10-3task", "libero10-3task-chunk10", "libero10-3task-chunk10-s2",
+                                  "libero10-3task-chunk10-s2lag-te"])
 def test_the_committed_libero_checkpoints_load_strict_and_act_on_both_cameras(name):
     """sim-bridge/checkpoints/libero10-3task*: every weight in place, both 128² cameras and the bus's
     state in (9 floats, the 8-d proprioception taken from them), a 7-d action out for each of its
