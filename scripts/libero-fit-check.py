@@ -49,8 +49,9 @@ def trace_line(layout, state, episode: int, step: int, action) -> dict:
     scene = layout.parse(state)
     box = lambda name: [[round(float(v), 4) for v in scene.entities[name].lo],  # noqa: E731
                         [round(float(v), 4) for v in scene.entities[name].hi]]
-    placed = {obj: {"box": box(obj), "target": target, "target_box": box(target)}
-              for kind, obj, target in (tuple(p) for p in layout.goal) if kind.lower() in ("in", "on")}
+    # Only (in O R) and (on O T) place an object; other predicates (turnon X, close X) have one argument.
+    places = [predicate[1:] for predicate in layout.goal if predicate[0] in ("in", "on")]
+    placed = {obj: {"box": box(obj), "target": target, "target_box": box(target)} for obj, target in places}
     return {"episode": episode, "step": step, "eef": [round(float(v), 4) for v in scene.eef_pos],
             "opening": round(float(scene.gripper[0] - scene.gripper[1]), 4), "objects": placed,
             "action": None if action is None else [round(float(v), 3) for v in action]}

@@ -34,3 +34,21 @@ def test_fit_check_runs_the_policy_on_a_training_scene_to_the_cap(tmp_path):
     assert all(a < b for a, b in zip(lo, hi, strict=True))
     assert all(a < b for a, b in zip(target_lo, target_hi, strict=True))
     assert len(trace[-1]["eef"]) == 3 and trace[-1]["opening"] > 0
+
+
+def test_the_trace_names_only_the_placed_objects_of_goals_with_other_predicates():
+    """Task 2's goal turns a stove on ((turnon X), one argument) and puts a moka pot on it: the
+    trace holds the pot against the cook region and nothing for the knob."""
+    import importlib.util
+
+    import numpy as np
+
+    from crt_bridge.sim.libero_scene import PROPRIO_LEN, layout_for
+
+    spec = importlib.util.spec_from_file_location("fit_check", REPO / "scripts" / "libero-fit-check.py")
+    fit_check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fit_check)
+    layout = layout_for("libero_10/2")
+    line = fit_check.trace_line(layout, np.zeros(PROPRIO_LEN + layout.length), episode=0, step=0, action=None)
+    assert list(line["objects"]) == ["moka_pot_1"]
+    assert line["objects"]["moka_pot_1"]["target"] == "flat_stove_1_cook_region"
