@@ -8,6 +8,9 @@
 # render), and a protocol pins the snapshot's sha256 and runs every snapshot on the same scenes
 # (scene_draw). CRT_ZENOH_PORT=N (crt-eval's) runs it beside another check. Results in
 # runs/vla/RUN-dev/EPOCH/.
+# A wider dev set: DEV_SEEDS="501 502" DEV_EPISODES=10 DEV_NAME=wide (dev seeds are 500-999; each
+# seed holds the five dev init states with its own fixture placements). Results then in
+# runs/vla/RUN-dev/EPOCH-wide/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=$1
@@ -18,16 +21,19 @@ policy="runs/vla/$run/epochs/$epoch"
 [ -d "$policy" ] || { echo "$0: no snapshot $policy" >&2; exit 2; }
 tasks=$(printf '"libero_10/%s", ' "$@")
 out="runs/vla/$run-dev"
+seeds=$(printf '%s, ' ${DEV_SEEDS:-500})
+episodes=${DEV_EPISODES:-5}
+check=$epoch${DEV_NAME:+-$DEV_NAME}
 mkdir -p "$out"
 sha=$(.venv/bin/python -c "import sys; from pathlib import Path; from crt_bridge.bus.health import directory_sha256; print(directory_sha256(Path(sys.argv[1])))" "$policy")
-cat > "$out/$epoch.toml" <<EOF
-name = "libero-dev-$run-$epoch"
+cat > "$out/$check.toml" <<EOF
+name = "libero-dev-$run-$check"
 purpose = "dev"
 benchmark = "libero"
 tasks = [${tasks%, }]
-scene_seeds = [500]
+scene_seeds = [${seeds%, }]
 scene_draw = "libero-dev"
-episodes_per_task = 5
+episodes_per_task = $episodes
 max_steps = 520
 size = 128
 render_quality = "fast"
@@ -36,5 +42,5 @@ render_quality = "fast"
 path = "$policy"
 sha256 = "$sha"
 EOF
-nice -n 5 .venv/bin/crt-eval --protocol "$out/$epoch.toml" --out "$out/$epoch" --bin-dir target/release --no-progress \
-  > "$out/$epoch.log" 2>&1
+nice -n 5 .venv/bin/crt-eval --protocol "$out/$check.toml" --out "$out/$check" --bin-dir target/release --no-progress \
+  > "$out/$check.log" 2>&1
