@@ -10,7 +10,9 @@
 # runs/vla/RUN-dev/EPOCH/.
 # A wider dev set: DEV_SEEDS="501 502" DEV_EPISODES=10 DEV_NAME=wide (dev seeds are 500-999; each
 # seed holds the five dev init states with its own fixture placements). Results then in
-# runs/vla/RUN-dev/EPOCH-wide/.
+# runs/vla/RUN-dev/EPOCH-wide/. Only tasks whose fixtures LIBERO places at reset (task 5's caddy)
+# gain scenes so: elsewhere (tasks 1 and 7) a scene is its init state alone, and crt-eval refuses
+# the repeats.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=$1
