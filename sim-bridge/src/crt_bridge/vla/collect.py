@@ -22,6 +22,17 @@ release point, fingers still shut, labelled "open", for several frames where the
 one; a policy that reaches that state late or slightly off has its answer there. Recorded per
 episode (``gripper_lags``) and in the collection's settings; 0, the default, changes nothing.
 
+Drift (``--drift B``, LIBERO): DART's noise, but held. The per-step noise above averages out under
+the expert's proportional control, so the hand strays about a centimetre at most; a policy at 128²
+misses a grasp or a placing descent by 2-4 cm and then pushes into a rim or an object's top, where
+no label says what to do. So the executed hand's x and y get a bias held for a stretch of 10-30
+steps, drawn from N(0, B) per axis (clipped to 2B), then none for 10-30 steps, alternating. The
+expert's controller closes half its error a step (5 cm an action unit, gain 10), so a held bias b
+leaves the hand b / 10 m off where the expert aims (B = 0.25: 2.5 cm), and the expert's labels
+there say how to get back. When the stretch ends the hand goes back, and the data shows it. Recorded
+per episode (``drifts``: start, steps, bias x, bias y) and in the collection's settings; 0, the
+default, changes nothing.
+
 What differs per benchmark is one :class:`Recipe` (:data:`RECIPES`) and the dataset's declaration
 (:data:`crt_bridge.vla.dataset.SPECS`); one run collects one benchmark. Two output formats, one
 rollout (:func:`rollout`):
@@ -104,6 +115,7 @@ class Episode:
     actions: list[np.ndarray] = field(default_factory=list)
     success: bool = False
     gripper_lags: list[int] = field(default_factory=list)  # --gripper-lag's draws, one per flip
+    drifts: list[list[float]] = field(default_factory=list)  # --drift's stretches: start, steps, bias x, y
 
     @property
     def steps(self) -> int:
@@ -119,15 +131,44 @@ def with_noise(label: np.ndarray, sigma: float, rng: np.random.Generator, noisy_
     return executed
 
 
+# --drift's stretches: each held bias, and each gap between them, lasts this many steps (inclusive).
+DRIFT_STEPS = (10, 30)
+
+
+def drift_schedule(scale: float, steps: int, rng: np.random.Generator) -> tuple[np.ndarray, list[list[float]]]:
+    """``--drift``'s bias of the executed hand's x and y at each of ``steps`` steps ([steps, 2]):
+    gaps and held biases alternating, a gap first, each 10-30 steps long; a bias is N(0, scale) per
+    axis, clipped to 2 scale. Also the stretches, as [start, steps, bias x, bias y]."""
+    bias = np.zeros((steps, 2), np.float32)
+    stretches: list[list[float]] = []
+    start, held = 0, False
+    while start < steps:
+        length = int(rng.integers(DRIFT_STEPS[0], DRIFT_STEPS[1] + 1))
+        if held:
+            b = np.clip(rng.normal(0.0, scale, size=2), -2 * scale, 2 * scale).astype(np.float32)
+            bias[start:start + length] = b
+            stretches.append([start, min(length, steps - start), round(float(b[0]), 4), round(float(b[1]), 4)])
+        start += length
+        held = not held
+    return bias, stretches
+
+
 def rollout(sim, expert: Labels, *, episode: int, sigma: float, rng: np.random.Generator, max_steps: int,
             noisy_dims: int, scene: tuple[int, int] | None = None, gripper_lag: int = 0,
-            lag_rng: np.random.Generator | None = None) -> Episode:
+            lag_rng: np.random.Generator | None = None, drift: float = 0.0,
+            drift_rng: np.random.Generator | None = None) -> Episode:
     """Runs the scripted expert for one episode; the executed action gets N(0, sigma) noise on its
-    first ``noisy_dims`` floats and, with ``gripper_lag``, its gripper command (the last float) held
-    back after each flip for a number of steps drawn from ``lag_rng`` (see the module's docstring)."""
+    first ``noisy_dims`` floats; with ``gripper_lag``, its gripper command (the last float) held
+    back after each flip for a number of steps drawn from ``lag_rng``; with ``drift``, a bias held
+    for stretches on its x and y, drawn from ``drift_rng`` (see the module's docstring)."""
     if gripper_lag and (expert.waiting is None or lag_rng is None):
         raise ValueError("a gripper lag needs an expert that can wait and a generator for the lags")
+    if drift and drift_rng is None:
+        raise ValueError("a drift needs a generator for its biases")
     out = Episode(sim.task, sim.instruction, sigma, scene, images={camera: [] for camera in sim.cameras})
+    bias = None
+    if drift:
+        bias, out.drifts = drift_schedule(drift, max_steps, drift_rng)
     obs = sim.reset(episode, scene)
     held = 0  # steps the executed gripper command still keeps its old value
     commanded = executed_gripper = None  # the expert's last gripper command, and the one executed last
@@ -142,7 +183,11 @@ def rollout(sim, expert: Labels, *, episode: int, sigma: float, rng: np.random.G
             out.images[camera].append(np.ascontiguousarray(policy_view(sim.task, obs.images[camera])))
         out.states.append(proprio_state(sim.task, obs.state))
         out.actions.append(label)
-        executed = np.clip(with_noise(label, sigma, rng, noisy_dims), -1.0, 1.0)
+        executed = with_noise(label, sigma, rng, noisy_dims)
+        if bias is not None:
+            executed = executed.copy()
+            executed[:2] += bias[step]
+        executed = np.clip(executed, -1.0, 1.0)
         if held:
             executed[-1] = executed_gripper
             held -= 1
@@ -246,10 +291,12 @@ def collect_task(task: str, *, episodes: int, seed: int, size: int, camera: str,
 
 
 def task_episodes(task: str, recipe: Recipe, *, episodes: int, seed: int, size: int, cameras: list[str],
-                  noise: list[float], max_steps: int, simulator_options: dict, gripper_lag: int = 0):
+                  noise: list[float], max_steps: int, simulator_options: dict, gripper_lag: int = 0,
+                  drift: float = 0.0):
     """``--format lerobot``: yields one task's expert episodes, each on its own scene, each with its
-    own noise generators (seeded by the scene: the arm's, and the gripper lags' apart, so that a lag
-    leaves the arm's draws as they were), so an episode does not depend on the ones before.
+    own noise generators (seeded by the scene: the arm's, and the gripper lags' and the drift's
+    apart, so that either leaves the arm's draws as they were), so an episode does not depend on the
+    ones before.
     ``simulator_options``: the recipe's, with this collection's settings (the camera placement)."""
     expert = recipe.make_expert()
     sim = make_simulator(task, seed=seed, width=size, height=size, cameras=cameras, **simulator_options)
@@ -259,7 +306,8 @@ def task_episodes(task: str, recipe: Recipe, *, episodes: int, seed: int, size: 
             rng = np.random.default_rng([*scene, 7])
             yield rollout(sim, expert, episode=episode, sigma=noise[episode % len(noise)], rng=rng,
                           max_steps=max_steps, noisy_dims=recipe.noisy_dims, scene=scene, gripper_lag=gripper_lag,
-                          lag_rng=np.random.default_rng([*scene, 11]))
+                          lag_rng=np.random.default_rng([*scene, 11]), drift=drift,
+                          drift_rng=np.random.default_rng([*scene, 13]))
     finally:
         sim.close()
 
@@ -285,6 +333,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--gripper-lag", type=int, default=0, metavar="K",
                    help="LIBERO: after each flip of the expert's gripper command the executed one keeps its old "
                    "value for 0..K steps (drawn per flip), the labels the new one (default 0: none)")
+    p.add_argument("--drift", type=float, default=0.0, metavar="B",
+                   help="LIBERO: the executed hand's x and y pushed off the expert's aim by a bias held for 10-30 "
+                   "steps, N(0, B) per axis, alternating with 10-30 steps of none; the labels stay the expert's "
+                   "(default 0: none; 0.25 holds the hand about 2.5 cm off)")
     p.add_argument("--camera-placement", choices=sorted(CAMERA_PLACEMENTS),
                    help="lerobot, Meta-World: the XML's camera poses (default) or LeRobot's corner2, nearer the table "
                    "(crt_bridge.sim.camera_placements); recorded in collect.json")
@@ -319,6 +371,10 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--gripper-lag is a number of steps, 0 or more; got {args.gripper_lag}")
         if args.gripper_lag and (args.format != "lerobot" or benchmark != "libero_10"):
             raise ValueError("--gripper-lag is for LIBERO's --format lerobot collections (its expert can wait)")
+        if not 0.0 <= args.drift <= 0.5:
+            raise ValueError(f"--drift is a bias's scale in action units, 0 to 0.5 (5 cm off); got {args.drift}")
+        if args.drift and (args.format != "lerobot" or benchmark != "libero_10"):
+            raise ValueError("--drift is for LIBERO's --format lerobot collections")
         recipe = RECIPES[benchmark]
         if args.format == "lerobot":
             refuse_test_scenes(recipe, args.seed, args.episodes)
@@ -376,6 +432,8 @@ def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, came
     settings |= renderer_settings(recipe)
     if args.gripper_lag:  # absent at 0, so the collections made before the option still resume
         settings["gripper_lag"] = args.gripper_lag
+    if args.drift:  # likewise
+        settings["drift"] = args.drift
     options = dict(recipe.simulator_options)
     if benchmark == "metaworld":
         # Recorded, so that resuming under another view is refused rather than mixed in.
@@ -384,7 +442,7 @@ def collect_lerobot(args, tasks: list[str], benchmark: str, recipe: Recipe, came
     def episodes_of(task: str):
         return task_episodes(task, recipe, episodes=args.episodes, seed=args.seed, size=args.size, cameras=cameras,
                              noise=args.noise, max_steps=max_steps, simulator_options=options,
-                             gripper_lag=args.gripper_lag)
+                             gripper_lag=args.gripper_lag, drift=args.drift)
 
     common = {"repo_id": repo_id, "cameras": cameras, "size": args.size, "benchmark": benchmark,
               "keep_failed": args.keep_failed, "progress": print}
