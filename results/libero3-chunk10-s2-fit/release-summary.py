@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import json
 import sys
-from collections import defaultdict
 from pathlib import Path
+
+from crt_bridge.vla import fit_trace
 
 CAN = "alphabet_soup_1"
 # The open gripper's opening is ~0.079 m; shut on the 6.3 cm can it is ~0.064.
@@ -27,12 +28,7 @@ def summary(rows: list[dict]) -> dict:
     last = rows[-1]
     can = last["objects"][CAN]
     (lo, hi), (target_lo, target_hi) = can["box"], can["target_box"]
-    end = last["eef"]
-    still_since = last["step"]
-    for row in reversed(rows):
-        if max(abs(a - b) for a, b in zip(row["eef"], end, strict=True)) > 0.02:
-            break
-        still_since = row["step"]
+    still_since = fit_trace.still_since(rows)
     grips = [row["action"][-1] for row in rows if row["step"] > still_since and row["action"] is not None]
     return {
         "episode": last["episode"], "steps": last["step"],
@@ -50,11 +46,7 @@ def summary(rows: list[dict]) -> dict:
 
 def main() -> int:
     path = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).with_name("release-trace.jsonl")
-    episodes: dict[int, list[dict]] = defaultdict(list)
-    for line in path.read_text().splitlines():
-        row = json.loads(line)
-        episodes[row["episode"]].append(row)
-    for _, rows in sorted(episodes.items()):
+    for rows in fit_trace.episodes(path):
         print(json.dumps(summary(rows)))
     return 0
 

@@ -16,8 +16,8 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections import defaultdict
-from pathlib import Path
+
+from crt_bridge.vla import fit_trace
 
 
 def centre(box: list[list[float]]) -> list[float]:
@@ -33,11 +33,7 @@ def inside(point: list[float], box: list[list[float]]) -> bool:
 def summary(rows: list[dict]) -> dict:
     last = rows[-1]
     end = last["eef"]
-    still_since = last["step"]
-    for row in reversed(rows):
-        if max(abs(a - b) for a, b in zip(row["eef"], end, strict=True)) > 0.02:
-            break
-        still_since = row["step"]
+    still_since = fit_trace.still_since(rows)
     objects = {name: {"centre": [round(v, 3) for v in centre(o["box"])],
                       "in_target": inside(centre(o["box"]), o["target_box"])}
                for name, o in last["objects"].items()}
@@ -59,11 +55,7 @@ def main() -> int:
     if len(sys.argv) != 2:
         print(__doc__, file=sys.stderr)
         return 2
-    episodes: dict[int, list[dict]] = defaultdict(list)
-    for line in Path(sys.argv[1]).read_text().splitlines():
-        row = json.loads(line)
-        episodes[row["episode"]].append(row)
-    for _, rows in sorted(episodes.items()):
+    for rows in fit_trace.episodes(sys.argv[1]):
         print(json.dumps(summary(rows)))
     return 0
 
