@@ -12,6 +12,10 @@ scenes, and nothing here is selected on.
 
     scripts/libero-fit-check.py POLICY_DIR --task libero_10/7 --seed 0 --episodes 5 > out.jsonl
 
+``--dev`` runs the dev scenes instead, those of ``crt-eval``'s dev protocols: the dev init states
+(30-34) under a dev ``--seed`` (500-999). Tracing a dev failure is diagnosis on dev, as the rules
+allow; test scenes are never run here.
+
 ``--trace FILE`` says where things went: every ``--every`` steps, one JSON line with the hand and,
 for each object the goal places, its box and the box of the region it goes into. The simulator
 then reads its privileged scene as well; the policy still sees only the 9 proprio floats
@@ -30,6 +34,7 @@ import torch
 
 from crt_bridge.sim import make_simulator
 from crt_bridge.sim.libero_scene import layout_for
+from crt_bridge.sim.seeds import DEV_SEEDS, libero_scene
 from crt_bridge.vla.collect import RECIPES
 from crt_bridge.vla.policy import Actor, load_policy
 
@@ -61,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("policy", type=Path)
     p.add_argument("--task", required=True, help="libero_10/<index>")
-    p.add_argument("--seed", type=int, default=0, help="the collection's training seed")
+    p.add_argument("--seed", type=int, default=0, help="the collection's training seed (with --dev: a dev seed)")
+    p.add_argument("--dev", action="store_true", help="the dev init states (30-34) of dev seed --seed")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--first", type=int, default=0, help="the first episode index of the collection")
     p.add_argument("--max-steps", type=int, default=RECIPE.max_steps)
@@ -69,6 +75,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--every", type=int, default=40)
     p.add_argument("--trace", type=Path, help="append where the hand and the goal's objects are, every --every steps")
     args = p.parse_args(argv)
+    if args.dev and args.seed not in DEV_SEEDS:
+        print(f"libero-fit-check: --dev runs dev scenes: --seed must be a dev seed "
+              f"({DEV_SEEDS.start}-{DEV_SEEDS.stop - 1}), not {args.seed}", file=sys.stderr)
+        return 2
     torch.set_num_threads(1)
     actor = Actor(load_policy(str(args.policy)))
     sim = make_simulator(args.task, seed=args.seed, width=128, height=128, cameras=list(RECIPE.cameras),
@@ -77,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     layout = layout_for(args.task) if args.trace else None
     trace = open(args.trace, "a") if args.trace else None  # noqa: SIM115
     for episode in range(args.first, args.first + args.episodes):
-        scene = RECIPE.scene_of(args.seed, episode)
+        scene = libero_scene("dev", args.seed, episode) if args.dev else RECIPE.scene_of(args.seed, episode)
         started = time.monotonic()
         obs = sim.reset(episode, scene=scene)
         actor.reset()

@@ -36,6 +36,17 @@ def test_fit_check_runs_the_policy_on_a_training_scene_to_the_cap(tmp_path):
     assert len(trace[-1]["eef"]) == 3 and trace[-1]["opening"] > 0
 
 
+def test_dev_runs_the_dev_init_states_of_a_dev_seed_only():
+    script = [sys.executable, str(REPO / "scripts" / "libero-fit-check.py"), str(CHECKPOINT), "--task", "libero_10/7",
+              "--dev", "--episodes", "1", "--max-steps", "2"]
+    result = subprocess.run([*script, "--seed", "500", "--first", "1"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    (line,) = [json.loads(row) for row in result.stdout.splitlines() if row.startswith("{")]
+    assert line["scene"] == [500, 31] and line["steps"] == 2  # dev init states are 30-34
+    refused = subprocess.run([*script, "--seed", "0"], capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and "--seed must be a dev seed (500-999), not 0" in refused.stderr
+
+
 def test_the_trace_names_only_the_placed_objects_of_goals_with_other_predicates():
     """Task 2's goal turns a stove on ((turnon X), one argument) and puts a moka pot on it: the
     trace holds the pot against the cook region and nothing for the knob."""
