@@ -75,3 +75,18 @@ def test_the_collector_refuses_a_drift_it_cannot_apply(tmp_path, capsys):
         assert collect.main([str(out), "--format", "lerobot", "--task", TASK, "--drift", bad]) == 2
         assert f"0 to 0.5 (5 cm off); got {float(bad)}" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_an_episode_that_ends_early_keeps_only_the_stretches_it_reached():
+    class EndsAt40(Sim):
+        def step(self, action):
+            obs = super().step(action)
+            obs.success = len(self.executed) == 40
+            return obs
+
+    sim, script = EndsAt40(), Script()
+    episode = rollout(sim, Labels(script.action, script.waiting), episode=0, sigma=0.0, rng=np.random.default_rng(1),
+                      max_steps=400, noisy_dims=6, drift=0.25, drift_rng=np.random.default_rng(9))
+    _, planned = drift_schedule(0.25, 400, np.random.default_rng(9))
+    assert episode.steps == 40 and episode.success
+    assert episode.drifts == [s for s in planned if s[0] < 40] and len(episode.drifts) < len(planned)

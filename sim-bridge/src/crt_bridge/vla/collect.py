@@ -196,6 +196,8 @@ def rollout(sim, expert: Labels, *, episode: int, sigma: float, rng: np.random.G
         if obs.success or obs.truncated:
             break
     out.success = bool(obs.success)
+    # The schedule was drawn for max_steps; keep the stretches the episode reached.
+    out.drifts = [stretch for stretch in out.drifts if stretch[0] < out.steps]
     return out
 
 

@@ -193,7 +193,7 @@ def write_lerobot(root: Path, episodes: Iterable[Episode], *, repo_id: str, came
             if episode.gripper_lags:
                 record["gripper_lags"] = episode.gripper_lags
             if episode.drifts:
-                record["drifts"] = [stretch for stretch in episode.drifts if stretch[0] < episode.steps]
+                record["drifts"] = episode.drifts
             if kept:
                 for step in range(episode.steps):
                     frame = {f"{IMAGE_PREFIX}{camera}": episode.images[camera][step] for camera in cameras}
